@@ -1,0 +1,30 @@
+"""slidejax: plan the initial velocities that slide a flat object to a goal pose.
+
+Follows Li & Payandeh, "Planning Velocities of Free Sliding Objects for Dynamic
+Manipulation". Planning needs float64, so importing slidejax turns on `jax_enable_x64`.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from ._body import Body as Body  # noqa: E402
+from ._dynamics import SolverSettings as SolverSettings  # noqa: E402
+from ._dynamics import Trajectory as Trajectory  # noqa: E402
+from ._dynamics import simulate as simulate  # noqa: E402
+from ._friction import EdgeIntegrals as EdgeIntegrals  # noqa: E402
+from ._friction import GaussQuadrature as GaussQuadrature  # noqa: E402
+from ._friction import friction as friction  # noqa: E402
+from ._planner import Plan as Plan  # noqa: E402
+from ._planner import initial_guess as initial_guess  # noqa: E402
+from ._planner import plan as plan  # noqa: E402
+from ._residuals import BoundaryValueResidual as BoundaryValueResidual  # noqa: E402
+from ._residuals import EventResidual as EventResidual  # noqa: E402
+from ._residuals import Tolerance as Tolerance  # noqa: E402
+from ._solvers import Broyden as Broyden  # noqa: E402
+from ._solvers import FDNewton as FDNewton  # noqa: E402
+from ._solvers import Newton as Newton  # noqa: E402
+from ._status import PlanStatus as PlanStatus  # noqa: E402
+from ._status import SimulationStatus as SimulationStatus  # noqa: E402
+
+__version__ = "0.1.0"

@@ -1,0 +1,247 @@
+"""The sliding body: geometry, density, friction coefficients and mass properties.
+
+Coordinates: a body is given by polygon vertices in its own "as-given" frame; the body
+frame is that frame shifted so that the centre of mass (COM) is the origin. Every array a
+simulation needs (node cloud, edges, mass properties) is computed here, once, so that the
+right-hand side of the ODE is a few vectorised reductions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from . import _geometry as geo
+from ._friction import EdgeIntegrals, GaussQuadrature
+from ._quadrature import triangle_rule
+
+
+def _is_concrete(x) -> bool:
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
+
+
+def _check_positive(name: str, value, hint: str):
+    """ValueError unless `value` is finite and > 0 (skipped for traced values)."""
+    if not _is_concrete(value):
+        return
+    v = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {value}; {hint}")
+    if not np.all(v > 0):
+        raise ValueError(f"{name} must be > 0, got {value}; {hint}")
+
+
+class Body(eqx.Module):
+    """A flat rigid body sliding on a plane under Coulomb friction.
+
+    Build one with `Body.polygon(...)` or `Body.regions(...)`. All fields are arrays in the
+    body frame (COM at the origin) unless named otherwise; `com` is in the as-given frame.
+
+    **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
+    distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
+    and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
+    the region `outlines`, and the `friction` strategy.
+    """
+
+    mu: Float[Array, ""]
+    g: Float[Array, ""]
+    mass: Float[Array, ""]
+    com: Float[Array, 2]
+    inertia: Float[Array, ""]
+    radius: Float[Array, ""]
+    nodes: Float[Array, "n 2"]
+    node_mass: Float[Array, " n"]
+    node_smoothing2: Float[Array, " n"]
+    edges: Float[Array, "e 2 2"]
+    edge_density: Float[Array, " e"]
+    outlines: tuple[Float[Array, "k 2"], ...]
+    # What it takes to rebuild the body with new parameters (`replace`).
+    triangles: Float[Array, "t 3 2"]
+    triangle_region: Int[Array, " t"]
+    region_density: Float[Array, " r"]
+    density_params: Any
+    density_fn: Callable | None = eqx.field(static=True)
+    friction: GaussQuadrature | EdgeIntegrals = eqx.field(static=True)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def polygon(
+        cls,
+        vertices: Sequence[Sequence[float]],
+        density: float | Callable = 200.0,
+        mu: float = 0.5,
+        g: float = 9.81,
+        friction: GaussQuadrature | EdgeIntegrals | None = None,
+        density_params: Any = None,
+    ) -> Body:
+        """A simple polygon, convex or not, vertices in either orientation.
+
+        **Arguments:**
+        - `vertices`: (n, 2) corners in the as-given frame, in boundary order.
+        - `density`: mass per area (kg/m^2), a constant or a JAX-traceable function
+          `rho(x, y)` of as-given coordinates (`rho(x, y, density_params)` when
+          `density_params` is given, so that the parameters can be fitted).
+        - `mu`, `g`: friction coefficient and gravity (m/s^2).
+        - `friction`: `GaussQuadrature()` (default) or `EdgeIntegrals()`.
+        """
+        if callable(density):
+            return cls._build([(vertices, 1.0)], mu, g, friction, density, density_params)
+        return cls._build([(vertices, density)], mu, g, friction, None, None)
+
+    @classmethod
+    def regions(
+        cls,
+        regions: Sequence[tuple[Sequence[Sequence[float]], float]],
+        mu: float = 0.5,
+        g: float = 9.81,
+        friction: GaussQuadrature | EdgeIntegrals | None = None,
+    ) -> Body:
+        """Piecewise-constant density over non-overlapping polygons `[(vertices, rho), ...]`.
+
+        Example, the paper's uneven rectangle:
+        `Body.regions([([(0, 0), (.1, 0), (.1, .1), (0, .1)], 100.0),
+                       ([(.1, 0), (.2, 0), (.2, .1), (.1, .1)], 200.0)])`
+        """
+        if isinstance(regions, (str, bytes)) or len(regions) == 0:
+            raise ValueError("regions must be a non-empty list of (vertices, density) pairs")
+        return cls._build(regions, mu, g, friction, None, None)
+
+    @classmethod
+    def _build(cls, regions, mu, g, friction, density_fn, density_params) -> Body:
+        friction = GaussQuadrature() if friction is None else friction
+        if not isinstance(friction, (GaussQuadrature, EdgeIntegrals)):
+            raise ValueError(
+                f"friction must be GaussQuadrature(...) or EdgeIntegrals(), got {friction!r}"
+            )
+        if density_fn is not None and isinstance(friction, EdgeIntegrals):
+            raise ValueError(
+                "EdgeIntegrals needs piecewise-constant density; use GaussQuadrature() "
+                "for a density function, or Body.regions for constant pieces"
+            )
+        _check_positive("mu", mu, "the friction coefficient is positive")
+        _check_positive("g", g, "gravity is positive, in m/s^2")
+        outlines, tris, tri_region, rhos = [], [], [], []
+        for k, region in enumerate(regions):
+            try:
+                verts, rho = region
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"region {k} must be a (vertices, density) pair, got {region!r}"
+                ) from None
+            what = "vertices" if len(regions) == 1 else f"region {k} vertices"
+            v = geo.validate_polygon(geo.as_vertices(verts, what), what)
+            name = "density" if len(regions) == 1 else f"region {k} density"
+            _check_positive(name, rho, "density is mass per area in kg/m^2")
+            outlines.append(v)
+            idx = geo.triangulate(v)
+            tris.append(v[idx])
+            tri_region += [k] * len(idx)
+            rhos.append(rho)
+        for i in range(len(tris)):
+            for j in range(i + 1, len(tris)):
+                shared = geo.overlap_area(tris[i], tris[j])
+                if shared > 1e-9 * min(abs(geo.signed_area(outlines[i])), abs(geo.signed_area(outlines[j]))):
+                    raise ValueError(
+                        f"regions {i} and {j} overlap (shared area {shared:.3g} m^2); "
+                        "regions must only touch along their edges"
+                    )
+        body = _assemble(
+            triangles=jnp.asarray(np.concatenate(tris)),
+            triangle_region=jnp.asarray(np.array(tri_region)),
+            region_density=jnp.asarray(rhos, dtype=jnp.result_type(float)),
+            outlines=tuple(jnp.asarray(o) for o in outlines),
+            mu=mu,
+            g=g,
+            friction=friction,
+            density_fn=density_fn,
+            density_params=density_params,
+        )
+        if density_fn is not None and _is_concrete(body.node_mass):
+            if not np.all(np.isfinite(body.node_mass)) or not np.all(body.node_mass > 0):
+                raise ValueError(
+                    "the density function must be finite and > 0 over the whole polygon "
+                    "(it is not at some quadrature node)"
+                )
+        return body
+
+    # ------------------------------------------------------------------ derived bodies
+    def replace(self, *, mu=None, g=None, region_density=None, density_params=None) -> Body:
+        """The same shape with new parameters, traceable (for gradients and fitting)."""
+        return _assemble(
+            triangles=self.triangles,
+            triangle_region=self.triangle_region,
+            region_density=self.region_density if region_density is None else jnp.asarray(region_density),
+            outlines=tuple(o + self.com for o in self.outlines),
+            mu=self.mu if mu is None else mu,
+            g=self.g if g is None else g,
+            friction=self.friction,
+            density_fn=self.density_fn,
+            density_params=self.density_params if density_params is None else density_params,
+        )
+
+    @property
+    def radius_of_gyration(self) -> Float[Array, ""]:
+        """L = sqrt(I / m): converts spin to a speed in the stop criterion."""
+        return jnp.sqrt(self.inertia / self.mass)
+
+    @property
+    def area(self) -> Float[Array, ""]:
+        return sum(0.5 * jnp.sum(o[:, 0] * jnp.roll(o[:, 1], -1) - jnp.roll(o[:, 0], -1) * o[:, 1]) for o in self.outlines)
+
+
+def _assemble(*, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params) -> Body:
+    """Node cloud and mass properties (App. A, eqs. 35-42) as traceable array code."""
+    order, subdivisions = friction.rule
+    bary, frac = triangle_rule(order, subdivisions)
+    p = triangles  # (T, 3, 2), as-given frame
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    area = 0.5 * jnp.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])  # |J| of eq. (44) is area/2
+    nodes = jnp.einsum("md,tdk->tmk", jnp.asarray(bary), p).reshape(-1, 2)
+    node_area = (area[:, None] * jnp.asarray(frac)[None, :]).reshape(-1)
+    if density_fn is None:
+        rho = jnp.repeat(region_density[triangle_region], len(frac))
+    elif density_params is None:
+        rho = density_fn(nodes[:, 0], nodes[:, 1])
+    else:
+        rho = density_fn(nodes[:, 0], nodes[:, 1], density_params)
+    rho = jnp.broadcast_to(jnp.asarray(rho, dtype=node_area.dtype), node_area.shape)
+    node_mass = node_area * rho
+    mass = jnp.sum(node_mass)  # eq. (35)
+    com = jnp.sum(node_mass[:, None] * nodes, axis=0) / mass  # eqs. (36)-(38)
+    r = nodes - com  # eq. (39)
+    inertia = jnp.sum(node_mass * jnp.sum(r**2, axis=-1))  # eqs. (40)-(42)
+    body_outlines = tuple(o - com for o in outlines)
+    if friction.needs_edges():
+        edges = jnp.concatenate([jnp.stack([o, jnp.roll(o, -1, axis=0)], axis=1) for o in body_outlines])
+        edge_density = jnp.concatenate(
+            [jnp.full(len(o), region_density[k]) for k, o in enumerate(body_outlines)]
+        )
+    else:
+        edges, edge_density = jnp.zeros((0, 2, 2)), jnp.zeros((0,))
+    radius = jnp.max(jnp.concatenate([jnp.sqrt(jnp.sum(o**2, axis=-1)) for o in body_outlines]))
+    return Body(
+        mu=jnp.asarray(mu, dtype=mass.dtype),
+        g=jnp.asarray(g, dtype=mass.dtype),
+        mass=mass,
+        com=com,
+        inertia=inertia,
+        radius=radius,
+        nodes=r,
+        node_mass=node_mass,
+        node_smoothing2=friction.node_smoothing**2 * node_area,
+        edges=edges,
+        edge_density=edge_density,
+        outlines=body_outlines,
+        triangles=triangles,
+        triangle_region=triangle_region,
+        region_density=region_density,
+        density_params=density_params,
+        density_fn=density_fn,
+        friction=friction,
+    )

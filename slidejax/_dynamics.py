@@ -1,0 +1,190 @@
+"""Sliding dynamics, eqs. (8)-(9), and forward simulation to the stop event.
+
+The state is (X, Y, theta, Xd, Yd, w), world frame. The body stops when the speed
+sqrt(Xd^2 + Yd^2 + (w L)^2), L = sqrt(I/m), falls below `stop_speed`; a diffrax `Event`
+with a root finder locates that instant on the dense output. The distance still to go at
+that moment is about stop_speed^2 / (2 mu g) (5e-10 m for the default 1e-4 m/s).
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Float, Int
+
+from ._friction import friction
+from ._status import SimulationStatus
+
+STOP_SPEED = 1e-4
+
+
+def accelerations(body, state: Float[Array, 6]) -> Float[Array, 3]:
+    """(Xdd, Ydd, wd) = (F_X / m, F_Y / m, T / I), eq. (8)."""
+    f = friction(body, state[3:], state[2])
+    return f / jnp.stack([body.mass, body.mass, body.inertia])
+
+
+def _vector_field(t, y, args):
+    """Eq. (9); `scale` = T_f turns it into eq. (13) when time is rescaled, t = tau T_f."""
+    body, scale = args
+    return scale * jnp.concatenate([y[3:], accelerations(body, y)])
+
+
+def speed(body, state) -> Float[Array, ""]:
+    """sqrt(Xd^2 + Yd^2 + (w L)^2): the spin counted as the speed of the radius of gyration."""
+    l2 = body.inertia / body.mass
+    return jnp.sqrt(state[3] ** 2 + state[4] ** 2 + l2 * state[5] ** 2)
+
+
+def time_bound(body, velocity) -> Float[Array, ""]:
+    """An upper bound on the stopping time.
+
+    Power balance: d/dt (m S^2 / 2) = -mu g int rho |v_i| dA, and that integral is at
+    least m (L / r_max) S / sqrt(2), so S falls at least at mu g L / (sqrt(2) r_max).
+    """
+    l = body.radius_of_gyration
+    s0 = jnp.sqrt(velocity[0] ** 2 + velocity[1] ** 2 + (l * velocity[2]) ** 2)
+    return 1.5 * jnp.sqrt(2.0) * body.radius / l * s0 / (body.mu * body.g) + 1e-3
+
+
+class Trajectory(eqx.Module):
+    """Result of `simulate`.
+
+    **Fields:** `final_pose` (X, Y, theta) at the stop, `final_velocity`, `stop_time`,
+    `status` (a `SimulationStatus` code; `.message` reads it), `steps` (accepted solver
+    steps), and when `ts` were requested, `ts` and `states` (len(ts), 6), the states after
+    the stop held at the final one.
+    """
+
+    final_pose: Float[Array, 3]
+    final_velocity: Float[Array, 3]
+    stop_time: Float[Array, ""]
+    status: Int[Array, ""]
+    steps: Int[Array, ""]
+    ts: Float[Array, " k"] | None = None
+    states: Float[Array, "k 6"] | None = None
+
+    @property
+    def stopped(self):
+        return self.status == SimulationStatus.STOPPED
+
+    @property
+    def message(self):
+        return SimulationStatus.describe(self.status)
+
+
+class SolverSettings(eqx.Module):
+    """How the ODE is integrated: the diffrax solver, tolerances, step cap, stop speed."""
+
+    solver: diffrax.AbstractSolver = diffrax.Tsit5()
+    rtol: float = 1e-9
+    atol: float = 1e-9
+    max_steps: int = 2048
+    stop_speed: float = STOP_SPEED
+
+
+def integrate(
+    body,
+    state0: Float[Array, 6],
+    t1,
+    *,
+    time_scale=1.0,
+    settings: SolverSettings = SolverSettings(),
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    ts=None,
+) -> diffrax.Solution:
+    """Integrate from t = 0 to `t1` (in units of `time_scale`), ending at the stop event."""
+    stop = settings.stop_speed
+
+    def cond_fn(t, y, args, **kwargs):
+        return speed(args[0], y) - stop
+
+    event = diffrax.Event(cond_fn, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
+    saveat = diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(t1=True, ts=ts)
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field),
+        settings.solver,
+        t0=0.0,
+        t1=t1,
+        dt0=None,
+        y0=state0,
+        args=(body, time_scale),
+        saveat=saveat,
+        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
+        adjoint=adjoint,
+        event=event,
+        max_steps=settings.max_steps,
+        throw=False,
+    )
+
+
+def status_of(sol: diffrax.Solution, final_state) -> Int[Array, ""]:
+    """Map diffrax's result (an event is `event_occurred`, not 0) to a SimulationStatus."""
+    res = sol.result
+    code = jnp.where(
+        res == diffrax.RESULTS.event_occurred,
+        SimulationStatus.STOPPED,
+        jnp.where(
+            res == diffrax.RESULTS.successful,
+            SimulationStatus.NOT_STOPPED,
+            jnp.where(
+                res == diffrax.RESULTS.max_steps_reached,
+                SimulationStatus.MAX_STEPS,
+                SimulationStatus.NONFINITE,
+            ),
+        ),
+    )
+    finite = jnp.all(jnp.isfinite(final_state))
+    return jnp.where(finite, code, SimulationStatus.NONFINITE).astype(jnp.int32)
+
+
+def simulate(
+    body,
+    velocity,
+    start=(0.0, 0.0, 0.0),
+    *,
+    ts=None,
+    t_max=None,
+    settings: SolverSettings = SolverSettings(),
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+) -> Trajectory:
+    """Slide `body` from pose `start` with initial world-frame `velocity` until it stops.
+
+    **Arguments:**
+    - `velocity`: (Xd, Yd, w) in m/s and rad/s.
+    - `start`: initial pose (X, Y, theta) of the COM and body frame.
+    - `ts`: optional times at which to record the state (for plots).
+    - `t_max`: end time if the body has not stopped (default: a proven upper bound).
+    - `settings`: `SolverSettings` (solver, tolerances, `max_steps`, `stop_speed`).
+    - `adjoint`: `diffrax.RecursiveCheckpointAdjoint()` for `jax.grad` (default) or
+      `diffrax.ForwardMode()` for `jax.jacfwd`.
+
+    **Returns:** a `Trajectory`. Differentiable in `velocity`, `start` and the body's
+    parameters, the stop time's own contribution included.
+    """
+    velocity = jnp.asarray(velocity, dtype=float)
+    start = jnp.asarray(start, dtype=float)
+    state0 = jnp.concatenate([start, velocity])
+    t1 = time_bound(body, velocity) if t_max is None else t_max
+    tsa = None if ts is None else jnp.asarray(ts, dtype=float)
+    if tsa is not None:
+        tsa = jnp.minimum(tsa, t1)
+    sol = integrate(body, state0, t1, settings=settings, adjoint=adjoint, ts=tsa)
+    final = sol.ys[-1]
+    stop_time = sol.ts[-1]
+    states = None
+    if tsa is not None:
+        # diffrax fills the times after the event with inf: the body is at rest there.
+        states = jnp.where((tsa <= stop_time)[:, None], sol.ys[:-1], final[None, :])
+    return Trajectory(
+        final_pose=final[:3],
+        final_velocity=final[3:],
+        stop_time=stop_time,
+        status=status_of(sol, final),
+        steps=sol.stats["num_accepted_steps"],
+        ts=tsa,
+        states=states,
+    )
+
