@@ -116,9 +116,7 @@ class Body(eqx.Module):
     def _build(cls, regions, mu, g, friction, density_fn, density_params) -> Body:
         friction = GaussQuadrature() if friction is None else friction
         if not isinstance(friction, (GaussQuadrature, EdgeIntegrals)):
-            raise ValueError(
-                f"friction must be GaussQuadrature(...) or EdgeIntegrals(), got {friction!r}"
-            )
+            raise ValueError(f"friction must be GaussQuadrature(...) or EdgeIntegrals(), got {friction!r}")
         if density_fn is not None and isinstance(friction, EdgeIntegrals):
             raise ValueError(
                 "EdgeIntegrals needs piecewise-constant density; use GaussQuadrature() "
@@ -131,9 +129,7 @@ class Body(eqx.Module):
             try:
                 verts, rho = region
             except (TypeError, ValueError):
-                raise ValueError(
-                    f"region {k} must be a (vertices, density) pair, got {region!r}"
-                ) from None
+                raise ValueError(f"region {k} must be a (vertices, density) pair, got {region!r}") from None
             what = "vertices" if len(regions) == 1 else f"region {k} vertices"
             v = geo.validate_polygon(geo.as_vertices(verts, what), what)
             name = "density" if len(regions) == 1 else f"region {k} density"
@@ -192,10 +188,15 @@ class Body(eqx.Module):
 
     @property
     def area(self) -> Float[Array, ""]:
-        return sum(0.5 * jnp.sum(o[:, 0] * jnp.roll(o[:, 1], -1) - jnp.roll(o[:, 0], -1) * o[:, 1]) for o in self.outlines)
+        return sum(
+            0.5 * jnp.sum(o[:, 0] * jnp.roll(o[:, 1], -1) - jnp.roll(o[:, 0], -1) * o[:, 1])
+            for o in self.outlines
+        )
 
 
-def _assemble(*, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params) -> Body:
+def _assemble(
+    *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params
+) -> Body:
     """Node cloud and mass properties (App. A, eqs. 35-42) as traceable array code."""
     order, subdivisions = friction.rule
     bary, frac = triangle_rule(order, subdivisions)

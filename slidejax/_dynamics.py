@@ -187,4 +187,3 @@ def simulate(
         ts=tsa,
         states=states,
     )
-

@@ -47,9 +47,11 @@ def _segments_intersect(p1, p2, q1, q2, tol) -> bool:
         return True
 
     def on_segment(a, b, p, d):
-        return abs(d) <= tol and min(a[0], b[0]) - tol <= p[0] <= max(a[0], b[0]) + tol and min(
-            a[1], b[1]
-        ) - tol <= p[1] <= max(a[1], b[1]) + tol
+        return (
+            abs(d) <= tol
+            and min(a[0], b[0]) - tol <= p[0] <= max(a[0], b[0]) + tol
+            and min(a[1], b[1]) - tol <= p[1] <= max(a[1], b[1]) + tol
+        )
 
     return (
         on_segment(q1, q2, p1, d1)

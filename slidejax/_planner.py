@@ -89,7 +89,9 @@ def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(),
     v = jnp.sqrt(2 * body.mu * body.g * dist) * direction
     dth = goal_local[2]
     w = jnp.sign(dth) * jnp.sqrt(2 * _spin_deceleration(body) * jnp.abs(dth))
-    stop_time = jnp.maximum(jnp.sqrt(jnp.sum(v**2)) / (body.mu * body.g), jnp.abs(w) / _spin_deceleration(body))
+    stop_time = jnp.maximum(
+        jnp.sqrt(jnp.sum(v**2)) / (body.mu * body.g), jnp.abs(w) / _spin_deceleration(body)
+    )
 
     def ratio(want, got):
         ok = (jnp.abs(got) > 0) & (jnp.sign(got) == jnp.sign(want)) & (jnp.abs(want) > 0)
@@ -139,22 +141,21 @@ def _implicit(settings):
     def bwd(res, g):
         goal_local, dyn_body, static_body, v_star = res
         body = eqx.combine(dyn_body, static_body)
-        jac = jax.jacfwd(
-            lambda v: _pose_error(body, settings, v, goal_local, diffrax.ForwardMode())
-        )(v_star)
+        jac = jax.jacfwd(lambda v: _pose_error(body, settings, v, goal_local, diffrax.ForwardMode()))(v_star)
         lam = jnp.linalg.solve(jac.T, g)
 
         def err(goal_l, dyn):
             return _pose_error(
-                eqx.combine(dyn, static_body), settings, v_star, goal_l,
+                eqx.combine(dyn, static_body),
+                settings,
+                v_star,
+                goal_l,
                 diffrax.RecursiveCheckpointAdjoint(),
             )
 
         _, vjp = jax.vjp(err, goal_local, dyn_body)
         cot_goal, cot_body = vjp(-lam)
-        zeros_static = jax.tree_util.tree_map(
-            lambda x: np.zeros(np.shape(x), jax.dtypes.float0), static_body
-        )
+        zeros_static = jax.tree_util.tree_map(lambda x: np.zeros(np.shape(x), jax.dtypes.float0), static_body)
         return cot_goal, cot_body, zeros_static, jnp.zeros_like(v_star)
 
     velocity.defvjp(fwd, bwd)
@@ -195,9 +196,7 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
     velocity = velocity_to_world(v_local, start)
     check = simulate(body, velocity, start, settings=settings)
     error = check.final_pose - goal
-    landed = (check.status == SimulationStatus.STOPPED) & jnp.all(
-        jnp.abs(error) <= tol.pose_scale()
-    )
+    landed = (check.status == SimulationStatus.STOPPED) & jnp.all(jnp.abs(error) <= tol.pose_scale())
     solved = state.ok & (method.norm(state.f) <= method.atol)
     code = jnp.where(
         solved,
@@ -205,9 +204,7 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
         jnp.where(
             state.done,
             state.code,
-            jnp.where(
-                jnp.all(jnp.isfinite(sol.value)), PlanStatus.MAX_ITERATIONS, PlanStatus.NONFINITE
-            ),
+            jnp.where(jnp.all(jnp.isfinite(sol.value)), PlanStatus.MAX_ITERATIONS, PlanStatus.NONFINITE),
         ),
     )
     code = jnp.where(~solved & (code == PlanStatus.CONVERGED), PlanStatus.MAX_ITERATIONS, code)
