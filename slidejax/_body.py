@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import _geometry as geo
-from ._friction import EdgeIntegrals, GaussQuadrature
+from ._friction import EdgeIntegrals, GaussQuadrature, PointSupports
 from ._quadrature import triangle_rule
 
 
@@ -40,8 +40,11 @@ def _check_positive(name: str, value, hint: str):
 class Body(eqx.Module):
     """A flat rigid body sliding on a plane under Coulomb friction.
 
-    Build one with `Body.polygon(...)` or `Body.regions(...)`. All fields are arrays in the
-    body frame (COM at the origin) unless named otherwise; `com` is in the as-given frame.
+    Build one with `Body.polygon(...)` or `Body.regions(...)`, a standard shape
+    (`rectangle`, `regular_polygon`, `disk`, `annulus`), or `Body.points(...)` for a body
+    resting on discrete supports (friction at the feet only; `radius` is then a bound).
+    All fields are arrays in the body frame (COM at the origin) unless named otherwise;
+    `com` is in the as-given frame.
 
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
@@ -67,7 +70,7 @@ class Body(eqx.Module):
     region_density: Float[Array, " r"]
     density_params: Any
     density_fn: Callable | None = eqx.field(static=True)
-    friction: GaussQuadrature | EdgeIntegrals = eqx.field(static=True)
+    friction: GaussQuadrature | EdgeIntegrals | PointSupports = eqx.field(static=True)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -112,6 +115,97 @@ class Body(eqx.Module):
             raise ValueError("regions must be a non-empty list of (vertices, density) pairs")
         return cls._build(regions, mu, g, friction, None, None)
 
+    # ------------------------------------------------------------------ standard shapes
+    @classmethod
+    def rectangle(
+        cls, w: float, h: float, density: float = 200.0, mu: float = 0.5, g: float = 9.81, friction=None
+    ) -> Body:
+        """A w x h rectangle, as-given corners (0, 0), (w, 0), (w, h), (0, h) (the paper's)."""
+        _check_size("rectangle width w", w)
+        _check_size("rectangle height h", h)
+        return cls.polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction)
+
+    @classmethod
+    def regular_polygon(
+        cls, n: int, radius: float, density: float = 200.0, mu: float = 0.5, g: float = 9.81, friction=None
+    ) -> Body:
+        """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
+        return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
+
+    @classmethod
+    def disk(
+        cls,
+        radius: float,
+        sides: int = 64,
+        density: float = 200.0,
+        mu: float = 0.5,
+        g: float = 9.81,
+        friction=None,
+    ) -> Body:
+        """A disk as the inscribed regular polygon of `sides` sides, centred on the origin.
+
+        Its area falls short of pi r^2 by the relative amount 1 - sin(2 pi/n) n/(2 pi), about
+        (2 pi/n)^2/6 (1.6e-3 for 64 sides), and its inertia about the COM by about twice that.
+        """
+        return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
+
+    @classmethod
+    def annulus(
+        cls,
+        r_in: float,
+        r_out: float,
+        sides: int = 64,
+        density: float = 200.0,
+        mu: float = 0.5,
+        g: float = 9.81,
+        friction=None,
+    ) -> Body:
+        """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
+        two inscribed regular polygons. Area and inertia fall short of the round ring's as
+        for `disk`, by about (2 pi/n)^2/6 and twice that."""
+        _check_size("annulus r_in", r_in)
+        outer = _ngon(sides, r_out, "annulus", "sides")
+        if not float(r_in) < float(r_out):
+            raise ValueError(f"annulus needs r_in < r_out, got r_in={r_in}, r_out={r_out}")
+        inner = outer * (float(r_in) / float(r_out))
+        nxt = np.roll(np.arange(len(outer)), -1)
+        regions = [([inner[k], outer[k], outer[nxt[k]], inner[nxt[k]]], density) for k in range(len(outer))]
+        return cls.regions(regions, mu, g, friction)
+
+    @classmethod
+    def points(
+        cls,
+        points,
+        loads=None,
+        mass: float = 1.0,
+        inertia=None,
+        mu: float = 0.5,
+        g: float = 9.81,
+        *,
+        com=None,
+        outline=None,
+        friction: PointSupports | None = None,
+    ) -> Body:
+        """A body resting on discrete supports (feet), friction acting only there.
+
+        **Arguments:**
+        - `points`: (n, 2) supports, n >= 2, in the as-given frame.
+        - `loads`: fractions f_i > 0 of the weight on each support, summing to 1 (newtons:
+          divide by m g). None: from `com` for up to 3 supports (statics), or equal loads.
+        - `mass` (kg); `inertia` about the COM (kg m^2), None: the mass at the supports,
+          m sum f_i |p_i - com|^2.
+        - `com`: None means the load-weighted centroid sum f_i p_i, which is where a flat
+          body's COM must be for it to rest on the supports; given with loads it must agree.
+        - `outline`: the object's shape for striking and plotting (as-given frame), None:
+          the supports' convex hull.
+        - `friction`: `PointSupports(smoothing)`, the regularised Coulomb law at the feet.
+
+        Example, a tripod: `Body.points([(0, 0), (0.3, 0), (0.1, 0.2)], [0.3, 0.3, 0.4], 2.0, 0.02)`
+        """
+        from ._points import point_body
+
+        return point_body(cls, points, loads, mass, inertia, mu, g, com, outline, friction)
+
     @classmethod
     def _build(cls, regions, mu, g, friction, density_fn, density_params) -> Body:
         friction = GaussQuadrature() if friction is None else friction
@@ -152,8 +246,8 @@ class Body(eqx.Module):
             triangle_region=jnp.asarray(np.array(tri_region)),
             region_density=jnp.asarray(rhos, dtype=jnp.result_type(float)),
             outlines=tuple(jnp.asarray(o) for o in outlines),
-            mu=mu,
-            g=g,
+            mu=jnp.asarray(mu, dtype=float),
+            g=jnp.asarray(g, dtype=float),
             friction=friction,
             density_fn=density_fn,
             density_params=density_params,
@@ -169,17 +263,26 @@ class Body(eqx.Module):
     # ------------------------------------------------------------------ derived bodies
     def replace(self, *, mu=None, g=None, region_density=None, density_params=None) -> Body:
         """The same shape with new parameters, traceable (for gradients and fitting)."""
+        if isinstance(self.friction, PointSupports):
+            return self._replace_points(mu, g, region_density, density_params)
         return _assemble(
             triangles=self.triangles,
             triangle_region=self.triangle_region,
             region_density=self.region_density if region_density is None else jnp.asarray(region_density),
             outlines=tuple(o + self.com for o in self.outlines),
-            mu=self.mu if mu is None else mu,
-            g=self.g if g is None else g,
+            mu=self.mu if mu is None else jnp.asarray(mu, dtype=float),
+            g=self.g if g is None else jnp.asarray(g, dtype=float),
             friction=self.friction,
             density_fn=self.density_fn,
             density_params=self.density_params if density_params is None else density_params,
         )
+
+    def _replace_points(self, mu, g, region_density, density_params) -> Body:
+        if region_density is not None or density_params is not None:
+            raise ValueError("a Body.points body has no density; replace(mu=..., g=...) only")
+        mu = self.mu if mu is None else jnp.asarray(mu, dtype=self.mu.dtype)
+        g = self.g if g is None else jnp.asarray(g, dtype=self.g.dtype)
+        return eqx.tree_at(lambda b: (b.mu, b.g), self, (mu, g))
 
     @property
     def radius_of_gyration(self) -> Float[Array, ""]:
@@ -194,6 +297,27 @@ class Body(eqx.Module):
         )
 
 
+def _check_size(name: str, value):
+    if isinstance(value, jax.core.Tracer):
+        raise ValueError(f"{name} must be a concrete number: the shape is built once, in NumPy")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in m, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be finite and > 0 (in m), got {value!r}")
+
+
+def _ngon(n, radius, what: str, count: str = "n") -> np.ndarray:
+    """Regular polygon vertices, counter-clockwise, vertex 0 at angle 0."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
+        raise ValueError(f"{what} {count} must be an integer >= 3 (sides of the polygon), got {n!r}")
+    _check_size(f"{what} radius", radius)
+    t = 2 * np.pi * np.arange(n) / n
+    return float(radius) * np.stack([np.cos(t), np.sin(t)], axis=-1)
+
+
+@eqx.filter_jit  # one compile per shape: eager dispatch of these small ops costs seconds
 def _assemble(
     *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params
 ) -> Body:

@@ -28,8 +28,15 @@ def accelerations(body, state: Float[Array, 6]) -> Float[Array, 3]:
 
 def _vector_field(t, y, args):
     """Eq. (9); `scale` = T_f turns it into eq. (13) when time is rescaled, t = tau T_f."""
-    body, scale = args
+    body, scale, _ = args
     return scale * jnp.concatenate([y[3:], accelerations(body, y)])
+
+
+def _stop_condition(t, y, args, **kwargs):
+    """Positive while moving; its root is the stop. Module-level, so that diffrax's jit
+    cache sees the same function on every call."""
+    body, _, stop_speed = args
+    return speed(body, y) - stop_speed
 
 
 def speed(body, state) -> Float[Array, ""]:
@@ -96,12 +103,7 @@ def integrate(
     ts=None,
 ) -> diffrax.Solution:
     """Integrate from t = 0 to `t1` (in units of `time_scale`), ending at the stop event."""
-    stop = settings.stop_speed
-
-    def cond_fn(t, y, args, **kwargs):
-        return speed(args[0], y) - stop
-
-    event = diffrax.Event(cond_fn, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
+    event = diffrax.Event(_stop_condition, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
     saveat = diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(t1=True, ts=ts)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
@@ -110,7 +112,7 @@ def integrate(
         t1=t1,
         dt0=None,
         y0=state0,
-        args=(body, time_scale),
+        args=(body, time_scale, settings.stop_speed),
         saveat=saveat,
         stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
         adjoint=adjoint,
@@ -164,16 +166,26 @@ def simulate(
     **Returns:** a `Trajectory`. Differentiable in `velocity`, `start` and the body's
     parameters, the stop time's own contribution included.
     """
+    # Arrays, not Python floats: under `filter_jit` those would be static and recompile.
     velocity = jnp.asarray(velocity, dtype=float)
     start = jnp.asarray(start, dtype=float)
+    tsa = None if ts is None else jnp.asarray(ts, dtype=float)
+    t_max = None if t_max is None else jnp.asarray(t_max, dtype=float)
+    return _simulate(body, velocity, start, tsa, t_max, settings, adjoint)
+
+
+@eqx.filter_jit
+def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajectory:
     state0 = jnp.concatenate([start, velocity])
     t1 = time_bound(body, velocity) if t_max is None else t_max
-    tsa = None if ts is None else jnp.asarray(ts, dtype=float)
     if tsa is not None:
         tsa = jnp.minimum(tsa, t1)
     sol = integrate(body, state0, t1, settings=settings, adjoint=adjoint, ts=tsa)
-    final = sol.ys[-1]
-    stop_time = sol.ts[-1]
+    # diffrax writes the t1 (stop event) value right after the last saved `ts` entry and
+    # leaves the later slots at inf: take the last finite one.
+    k = -1 if tsa is None else jnp.sum(jnp.isfinite(sol.ts)) - 1
+    final = sol.ys[k]
+    stop_time = sol.ts[k]
     states = None
     if tsa is not None:
         # diffrax fills the times after the event with inf: the body is at rest there.

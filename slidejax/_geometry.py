@@ -79,9 +79,11 @@ def validate_polygon(v: np.ndarray, what: str = "vertices") -> np.ndarray:
             "list each corner once and do not close the polygon by repeating the first vertex"
         )
     area = signed_area(v)
-    if abs(area) <= 1e-12 * scale**2:
-        raise ValueError(f"{what}: the polygon has zero area (its vertices are collinear)")
     cross_tol = 1e-12 * scale**2
+    d = v - v[0]
+    far = d[np.argmax(np.sum(d**2, axis=-1))]
+    if np.all(np.abs(d[:, 0] * far[1] - d[:, 1] * far[0]) <= cross_tol):
+        raise ValueError(f"{what}: the polygon has zero area (its vertices are collinear)")
     for i in range(n):
         for j in range(i + 1, n):
             if j == i + 1 or (i == 0 and j == n - 1):
@@ -91,6 +93,8 @@ def validate_polygon(v: np.ndarray, what: str = "vertices") -> np.ndarray:
                     f"{what}: the polygon is self-intersecting (edge {i}-{(i + 1) % n} "
                     f"crosses edge {j}-{(j + 1) % n}); give the vertices in boundary order"
                 )
+    if abs(area) <= 1e-12 * scale**2:
+        raise ValueError(f"{what}: the polygon has zero area")
     return v if area > 0 else v[::-1].copy()
 
 

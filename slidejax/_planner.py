@@ -88,29 +88,31 @@ def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(),
     direction = jnp.where(dist > 0, d / jnp.where(dist > 0, dist, 1.0), jnp.array([1.0, 0.0]))
     v = jnp.sqrt(2 * body.mu * body.g * dist) * direction
     dth = goal_local[2]
-    w = jnp.sign(dth) * jnp.sqrt(2 * _spin_deceleration(body) * jnp.abs(dth))
-    stop_time = jnp.maximum(
-        jnp.sqrt(jnp.sum(v**2)) / (body.mu * body.g), jnp.abs(w) / _spin_deceleration(body)
-    )
+    alpha = _spin_deceleration(body)
+    w = jnp.sign(dth) * jnp.sqrt(2 * alpha * jnp.abs(dth))
+    stop_time = jnp.maximum(jnp.sqrt(jnp.sum(v**2)) / (body.mu * body.g), jnp.abs(w) / alpha)
 
     def ratio(want, got):
         ok = (jnp.abs(got) > 0) & (jnp.sign(got) == jnp.sign(want)) & (jnp.abs(want) > 0)
         r = jnp.where(ok, want / jnp.where(ok, got, 1.0), 1.0)
-        return jnp.sqrt(jnp.clip(r, 0.25, 4.0))
+        return jnp.sqrt(r)
 
-    for _ in range(rounds):
-        traj = simulate(body, jnp.concatenate([v, w[None]]), settings=settings)
+    def refine(_, carry):
+        velocity, _ = carry
+        v, w = velocity[:2], velocity[2]
+        traj = simulate(body, velocity, settings=settings)
         reached = traj.final_pose
         got = jnp.sqrt(jnp.sum(reached[:2] ** 2))
         turn = jnp.arctan2(reached[0] * d[1] - reached[1] * d[0], jnp.dot(reached[:2], d))
         turn = jnp.where((got > 0) & (dist > 0), turn, 0.0)
-        scale = ratio(dist, got)
+        scale, spin = ratio(dist, got), ratio(dth, reached[2])
         v = scale * (rotation(turn) @ v)
-        stop_time = traj.stop_time * jnp.maximum(scale, ratio(dth, reached[2]))
-        w = w * ratio(dth, reached[2])
-    good = jnp.all(jnp.isfinite(v)) & jnp.isfinite(w)
-    v = jnp.where(good, v, 0.0)
-    return jnp.concatenate([v, w[None]]), stop_time, rounds
+        return jnp.concatenate([v, (w * spin)[None]]), traj.stop_time * jnp.maximum(scale, spin)
+
+    # One compiled copy of the simulation serves every round.
+    velocity, stop_time = jax.lax.fori_loop(0, rounds, refine, (jnp.concatenate([v, w[None]]), stop_time))
+    velocity = jnp.where(jnp.all(jnp.isfinite(velocity)), velocity, 0.0)
+    return velocity, stop_time, rounds
 
 
 def _resolve_method(method) -> _Shooting:

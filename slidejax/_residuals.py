@@ -8,7 +8,8 @@ translational velocity is rotated back to the world frame (`velocity_to_world`).
   event and the residual is final pose - goal.
 - `BoundaryValueResidual`: the paper's two-point boundary-value form, eqs. (13)-(18):
   s = (Xd0, Yd0, w0, T_f), time rescaled t = tau T_f, residual
-  [X(1) - Xf, Y(1) - Yf, theta(1) - thetaf, Xd(1)].
+  [X(1) - Xf, Y(1) - Yf, theta(1) - thetaf, S(1)], S the speed (eq. 18 has Xd(1); see
+  the class for why the speed, and how the residual continues past the stop).
 
 Both return the residual divided by its tolerance, so that metres, radians and m/s are
 comparable inside one norm, and "converged" means max |residual| <= 1.
@@ -21,7 +22,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._dynamics import SolverSettings, accelerations, integrate, simulate, status_of
+from ._dynamics import SolverSettings, accelerations, integrate, simulate, speed, status_of
 from ._status import SimulationStatus
 
 
@@ -77,18 +78,32 @@ class EventResidual(eqx.Module):
 
 
 class BoundaryValueResidual(eqx.Module):
-    """The paper's eqs. (13)-(18), unknowns (Xd0, Yd0, w0, T_f).
+    """The paper's two-point boundary-value form, eqs. (13)-(18), unknowns (Xd0, Yd0, w0, T_f).
 
-    Past the stop the pose no longer depends on T_f and Xd(1) = 0, so the paper's residual
-    goes flat in T_f and Newton's Jacobian turns singular. We integrate eq. (13) with the
-    stop event still armed and, when the body stops at t_s < T_f, continue the fourth
-    component linearly: Xd(1) := Xd(t_s) + Xdd(t_s) (T_f - t_s). That is exactly Xd(1)
-    before the stop, continuous and once differentiable across it, and it keeps a slope
-    Xdd(t_s) in T_f beyond it, so Newton is pulled back to T_f = (extrapolated) stop time.
+    The fourth condition says the body is at rest at T_f. Eq. (18) writes it Xd(1) = 0, but
+    Xd also vanishes whenever the path turns through the Y direction while the body still
+    slides and spins, and those are spurious roots: a body sent mostly along Y (or along a
+    curve that turns) passes the goal pose with Xd = 0 and does not stop there. So by
+    default (`terminal="speed"`) the condition is on the speed S = sqrt(Xd^2 + Yd^2 + L^2 w^2)
+    of the stop event (the paper's own stop criterion, Sec. II), which is positive until the
+    stop; `terminal="x_velocity"` is eq. (18) as printed.
+
+    Past the stop the pose no longer depends on T_f, so a residual taken at tau = 1 goes flat
+    in T_f and Newton's Jacobian turns singular. We integrate eq. (13) with the stop event
+    still armed and, when the body stops at t_s < T_f, continue the fourth component
+    linearly in time: q(1) := q(t_s) + q'(t_s) (T_f - t_s), q = S or Xd. That is exactly q(1)
+    before the stop, continuous and once differentiable across it, and beyond it keeps the
+    slope q'(t_s) in T_f (for S, minus about mu g), so Newton is pulled back to the
+    extrapolated stop time, within about stop_speed / (mu g) of the stop event.
     """
 
     settings: SolverSettings = SolverSettings()
+    terminal: str = eqx.field(static=True, default="speed")
     n_unknowns = 4
+
+    def __check_init__(self):
+        if self.terminal not in ("speed", "x_velocity"):
+            raise ValueError(f"terminal must be 'speed' or 'x_velocity' (eq. 18), got {self.terminal!r}")
 
     def __call__(self, s, args):
         body, goal, tol = args
@@ -98,9 +113,15 @@ class BoundaryValueResidual(eqx.Module):
             body, state0, 1.0, time_scale=tf, settings=self.settings, adjoint=diffrax.ForwardMode()
         )
         end = sol.ys[-1]
-        tau_end = sol.ts[-1]
-        xd1 = end[3] + accelerations(body, end)[0] * tf * (1.0 - tau_end)
-        r = jnp.concatenate([(end[:3] - goal) / tol.pose_scale(), (xd1 / tol.velocity)[None]])
+        past_stop = tf * (1.0 - sol.ts[-1])  # T_f - t_s, or 0 when it has not stopped
+        acc = accelerations(body, end)
+        if self.terminal == "speed":
+            q = jnp.maximum(speed(body, end), 1e-300)  # >= stop_speed when the event fires
+            rate = jnp.vdot(end[3:5], acc[:2]) + body.inertia / body.mass * end[5] * acc[2]
+            q1 = q + rate / q * past_stop
+        else:
+            q1 = end[3] + acc[0] * past_stop
+        r = jnp.concatenate([(end[:3] - goal) / tol.pose_scale(), (q1 / tol.velocity)[None]])
         code = status_of(sol, end)
         ok = (code == SimulationStatus.STOPPED) | (code == SimulationStatus.NOT_STOPPED)
         return r, ok

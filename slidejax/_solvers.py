@@ -63,12 +63,14 @@ def value_and_jacobian(fn, s, args):
     return f, ok, cols
 
 
-def fd_jacobian(fn, s, args, f, rel_step):
-    """Forward differences, eqs. (22)-(23): one extra initial-value problem per column."""
+def value_and_fd_jacobian(fn, s, args, rel_step):
+    """Residual and forward differences, eqs. (22)-(23): one initial-value problem per column
+    beside the base point, all n + 1 in one vmapped call (one compiled copy of the solve)."""
     h = rel_step * jnp.maximum(jnp.abs(s), 1.0)
-    shifted = s[None, :] + jnp.diag(h)
-    fs, oks = jax.vmap(lambda y: fn(y, args))(shifted)
-    return ((fs - f[None, :]) / h[:, None]).T, jnp.all(oks)
+    points = jnp.concatenate([s[None, :], s[None, :] + jnp.diag(h)])
+    fs, oks = jax.vmap(lambda y: fn(y, args))(points)
+    f = fs[0]
+    return f, jnp.all(oks), ((fs[1:] - f[None, :]) / h[:, None]).T
 
 
 class _Shooting(optx.AbstractRootFinder):
@@ -80,6 +82,7 @@ class _Shooting(optx.AbstractRootFinder):
     line_search: bool = True
     min_step: float = 2.0**-10
     fd_step: float = 3e-5
+    _secant = False
 
     def _start(self, fn, s, args):
         raise NotImplementedError
@@ -121,7 +124,8 @@ class _Shooting(optx.AbstractRootFinder):
         else:
             accept = usable
         y_out = jnp.where(accept, s_new, y)
-        keep_jac = isinstance(self, Broyden) & _finite(jac_new)  # secant info from any trial
+        # A secant update holds for any evaluated step, so Broyden keeps it from a rejected trial.
+        keep_jac = self._secant & _finite(jac_new)
         jac_out = jnp.where(accept | keep_jac, jac_new, state.jac)
         length = jnp.where(accept, 1.0, 0.5 * state.step_length)
         stalled = length < self.min_step
@@ -153,7 +157,18 @@ class _Shooting(optx.AbstractRootFinder):
 
     def terminate(self, fn, y, args, options, state, tags):
         converged = state.ok & (self.norm(state.f) <= self.atol)
-        return converged | state.done, optx.RESULTS.successful
+        # A solver that gave up reports why, so that `optx.root_find(..., throw=True)` raises
+        # and `sol.result` is not `successful` for an answer that is none.
+        failed = state.done & ~converged
+        code = state.code
+        result = optx.RESULTS.where(
+            code == PlanStatus.SINGULAR,
+            optx.RESULTS.singular,
+            optx.RESULTS.where(
+                code == PlanStatus.NONFINITE, optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence
+            ),
+        )
+        return converged | state.done, optx.RESULTS.where(failed, result, optx.RESULTS.successful)
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return y, aux, {}
@@ -176,14 +191,12 @@ class FDNewton(_Shooting):
     """Paper Alg. 1: a forward-difference Jacobian at every iteration (eqs. 22-28)."""
 
     def _start(self, fn, s, args):
-        f, ok = fn(s, args)
-        jac, ok_fd = fd_jacobian(fn, s, args, f, self.fd_step)
-        return f, ok & ok_fd, jac, 1 + s.shape[0]
+        f, ok, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
+        return f, ok, jac, 1 + s.shape[0]
 
     def _trial(self, fn, s_new, args, state, step):
-        f, ok = fn(s_new, args)
-        jac, ok_fd = fd_jacobian(fn, s_new, args, f, self.fd_step)
-        return f, ok & ok_fd, jac, 1 + s_new.shape[0]
+        f, ok, jac = value_and_fd_jacobian(fn, s_new, args, self.fd_step)
+        return f, ok, jac, 1 + s_new.shape[0]
 
 
 class Broyden(_Shooting):
@@ -194,6 +207,7 @@ class Broyden(_Shooting):
     """
 
     initial_jacobian: str = eqx.field(static=True, default="fd")
+    _secant = True
 
     def __check_init__(self):
         if self.initial_jacobian not in ("fd", "exact"):
@@ -205,9 +219,7 @@ class Broyden(_Shooting):
         if self.initial_jacobian == "exact":
             f, ok, jac = value_and_jacobian(fn, s, args)
         else:
-            f, ok = fn(s, args)
-            jac, ok_fd = fd_jacobian(fn, s, args, f, self.fd_step)
-            ok = ok & ok_fd
+            f, ok, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
         return f, ok, jac, 1 + s.shape[0]
 
     def _trial(self, fn, s_new, args, state, step):

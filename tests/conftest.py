@@ -1,8 +1,20 @@
 """Shared fixtures: the bodies of the paper's Sec. 5 (Li & Payandeh), built once per module."""
 
-import jax
+import os
+import pathlib
+
+# Equinox's runtime checks compile to host callbacks, which JAX never writes to its
+# persistent cache; every solve here runs with throw=False, so NaN mode changes no result.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+# Many tests build the same compiled programs through different closures (and the xdist
+# workers build the same ones twice): JAX's persistent cache lets them share the work.
+_CACHE = os.environ.get("SLIDEJAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

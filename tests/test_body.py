@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import ANGLE_A, G, L_SHAPE, MU, PENTAGON, RECTANGLE, RHO, TRIANGLE, UNEVEN
+from conftest import ANGLE_A, L_SHAPE, MU, PENTAGON, RECTANGLE, RHO, TRIANGLE, UNEVEN, G
 from helpers import polygon_moments, regular_polygon
 
 import slidejax as sj
@@ -143,9 +143,9 @@ SQUARE = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
         ([(0.0, 0.0), (1.0, 1.0), (2.0, 2.0)], "zero area"),
         ([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)], "zero area"),
         ([(0.0, 0.0), (2.0, 2.0), (2.0, 0.0), (0.0, 1.0)], "self-intersecting"),
-        # The symmetric bow-tie's two lobes cancel to zero signed area, which is caught first
-        # (its message says "collinear", which is misleading; reported to the lead).
-        ([(0.0, 0.0), (1.0, 1.0), (1.0, 0.0), (0.0, 1.0)], "zero area|self-intersecting"),
+        # The symmetric bow-tie's two lobes cancel to zero signed area: it must still be
+        # reported as self-intersecting, not as collinear.
+        ([(0.0, 0.0), (1.0, 1.0), (1.0, 0.0), (0.0, 1.0)], "self-intersecting"),
         ([(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (1.0, -1.0)], "self-intersecting"),
         ([(0.0, 0.0), (1.0, 0.0), (1.0, 0.0), (0.0, 1.0)], "repeat"),
         ([(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (0.0, 0.0)], "repeat"),
@@ -155,8 +155,19 @@ SQUARE = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
         ([("a", "b"), (1.0, 0.0), (0.0, 1.0)], "numbers"),
     ],
     ids=[
-        "two-vertices", "empty", "collinear", "collinear-4", "bow-tie", "symmetric-bow-tie", "crossing-edges",
-        "repeated", "closed-loop", "nan", "inf", "3d", "strings",
+        "two-vertices",
+        "empty",
+        "collinear",
+        "collinear-4",
+        "bow-tie",
+        "symmetric-bow-tie",
+        "crossing-edges",
+        "repeated",
+        "closed-loop",
+        "nan",
+        "inf",
+        "3d",
+        "strings",
     ],
 )
 def test_invalid_vertices_raise(vertices, match):
@@ -165,8 +176,10 @@ def test_invalid_vertices_raise(vertices, match):
         sj.Body.polygon(vertices)
 
 
-@pytest.mark.parametrize("rho, match", [(0.0, "density must be > 0"), (-5.0, "density must be > 0"),
-                                        (np.nan, "density must be finite")])
+@pytest.mark.parametrize(
+    "rho, match",
+    [(0.0, "density must be > 0"), (-5.0, "density must be > 0"), (np.nan, "density must be finite")],
+)
 def test_invalid_density_raises(rho, match):
     """Mass per area must be finite and positive."""
     with pytest.raises(ValueError, match=match):
@@ -185,9 +198,16 @@ def test_invalid_region_density_raises():
         sj.Body.regions([(UNEVEN[0][0], 100.0), (UNEVEN[1][0], 0.0)])
 
 
-@pytest.mark.parametrize("name, kwargs", [("mu", {"mu": 0.0}), ("mu", {"mu": -0.5}),
-                                          ("g", {"g": 0.0}), ("g", {"g": -9.8}),
-                                          ("mu", {"mu": np.inf})])
+@pytest.mark.parametrize(
+    "name, kwargs",
+    [
+        ("mu", {"mu": 0.0}),
+        ("mu", {"mu": -0.5}),
+        ("g", {"g": 0.0}),
+        ("g", {"g": -9.8}),
+        ("mu", {"mu": np.inf}),
+    ],
+)
 def test_invalid_mu_g_raise(name, kwargs):
     """The friction coefficient and gravity must be finite and positive."""
     with pytest.raises(ValueError, match=f"{name} must be"):

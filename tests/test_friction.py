@@ -1,10 +1,11 @@
 """Friction force and torque (paper eqs. 1-7) against closed forms and independent integrals."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import G, L_SHAPE, MU, PENTAGON, RECTANGLE, RHO, TRIANGLE, UNEVEN
+from conftest import L_SHAPE, MU, PENTAGON, RECTANGLE, RHO, TRIANGLE, UNEVEN, G
 from helpers import central_difference, regular_polygon
 from scipy import integrate
 
@@ -71,9 +72,14 @@ def test_pure_spin_rectangle(friction, rectangle):
     fs, _ = scales(body)
     t_exact = MU * G * RHO * _abs_r_rectangle(0.1, 0.05)
     # an independent 2-d quadrature of the closed form's integrand
-    t_quad = MU * G * RHO * integrate.dblquad(
-        lambda y, x: np.hypot(x, y), -0.1, 0.1, -0.05, 0.05, epsabs=1e-14, epsrel=1e-12
-    )[0]
+    t_quad = (
+        MU
+        * G
+        * RHO
+        * integrate.dblquad(lambda y, x: np.hypot(x, y), -0.1, 0.1, -0.05, 0.05, epsabs=1e-14, epsrel=1e-12)[
+            0
+        ]
+    )
     np.testing.assert_allclose(t_quad, t_exact, rtol=1e-10)
     exact = isinstance(friction, sj.EdgeIntegrals)
     rtol = 1e-12 if exact else 3e-3
@@ -116,6 +122,7 @@ def _paper_friction_rectangle(vx, vy, w, theta, half=(0.1, 0.05)):
     ys = sorted({-b, b} | ({cy} if -b < cy < b else set()))
     out = np.zeros(3)
     for k in range(3):
+
         def integrand(y, x, k=k):
             p = parts(x, y)
             return p[k] / p[3] if p[3] > 0 else 0.0
@@ -128,8 +135,12 @@ def _paper_friction_rectangle(vx, vy, w, theta, half=(0.1, 0.05)):
 
 @pytest.mark.parametrize(
     "c, w, theta",
-    [((0.03, -0.01), 2.0, 0.0), ((-0.06, 0.035), -7.0, 0.9), ((0.25, 0.1), 1.5, -0.4),
-     ((0.0, -0.12), -3.0, 2.0)],
+    [
+        ((0.03, -0.01), 2.0, 0.0),
+        ((-0.06, 0.035), -7.0, 0.9),
+        ((0.25, 0.1), 1.5, -0.4),
+        ((0.0, -0.12), -3.0, 2.0),
+    ],
     ids=["inside", "inside-rotated", "outside", "outside-near"],
 )
 def test_edge_integrals_match_dblquad(c, w, theta):
@@ -153,16 +164,16 @@ KS = [4, 8, 16, 32, 64]
 
 
 def _max_error(friction, centres):
+    """Largest error over the states, force relative to mu g m, torque to mu g m r_max."""
     exact = body_of("triangle", sj.EdgeIntegrals())
     body = body_of("triangle", friction)
     fs, ts = scales(exact)
-    err = 0.0
-    for c in centres:
-        for w in (2.0, -5.0):
-            v, th = velocity_about(c, w), 0.0
-            f, r = np.asarray(sj.friction(body, v, th)), np.asarray(sj.friction(exact, v, th))
-            err = max(err, np.linalg.norm(f[:2] - r[:2]) / fs, abs(f[2] - r[2]) / ts)
-    return err
+    vs = jnp.stack([velocity_about(c, w) for c in centres for w in (2.0, -5.0)])
+    f = np.asarray(jax.vmap(lambda v: sj.friction(body, v, 0.0))(vs))
+    r = np.asarray(jax.vmap(lambda v: sj.friction(exact, v, 0.0))(vs))
+    return max(
+        np.max(np.linalg.norm(f[:, :2] - r[:, :2], axis=1)) / fs, np.max(np.abs(f[:, 2] - r[:, 2])) / ts
+    )
 
 
 @pytest.mark.parametrize("smoothing", [0.0, 1.0])
@@ -212,16 +223,23 @@ def test_edge_integrals_continuous_at_switch(switch, direction):
     assert np.max(np.abs(sides[0] - sides[1]) / norm) < 1e-10
 
 
+@eqx.filter_jit
+def _value_and_derivatives(body, v, theta):
+    """Friction, its forward and reverse Jacobians and a reverse gradient, wrt the velocity."""
+
+    def f(v):
+        return sj.friction(body, v, theta)
+
+    g = jax.grad(lambda v: jnp.sum(f(v) * jnp.array([1.0, -2.0, 3.0])))(v)
+    return f(v), jax.jacfwd(f)(v), jax.jacrev(f)(v), g
+
+
 def _finite_everywhere(body, v, theta=0.0):
     """Value, forward Jacobian and reverse gradients of friction wrt the velocity, all finite."""
-    f = jax.jit(lambda v: sj.friction(body, v, theta))
-    val = f(v)
-    jf = jax.jacfwd(f)(v)
-    jr = jax.jacrev(f)(v)
-    g = jax.grad(lambda v: jnp.sum(f(v) * jnp.array([1.0, -2.0, 3.0])))(v)
-    for a in (val, jf, jr, g):
+    out = _value_and_derivatives(body, jnp.asarray(v), jnp.asarray(theta))
+    for a in out:
         assert np.all(np.isfinite(np.asarray(a))), a
-    return np.asarray(val), np.asarray(jf), np.asarray(jr)
+    return tuple(np.asarray(a) for a in out[:3])
 
 
 @pytest.mark.parametrize("friction", GAUSS, ids=GAUSS_IDS)

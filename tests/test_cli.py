@@ -1,0 +1,207 @@
+"""The `slidejax` command line: in-process (`main(argv)`) for speed, and real subprocesses
+for the crash-and-resume test.
+
+In-process runs set SLIDEJAX_NO_CACHE=1 so that the test process's JAX configuration is
+left alone; the subprocesses share a persistent cache in a temporary folder.
+"""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+import slidejax as sj
+from slidejax import _io
+from slidejax.cli import main
+
+EXAMPLES = Path(sj.__file__).parent / "examples"
+TRIANGLE = EXAMPLES / "triangle.toml"
+PAPER_TRIANGLE = (2.9686, 3.9595, 1.7257)  # Li & Payandeh, Sec. V (g = 9.8)
+
+
+@pytest.fixture(autouse=True)
+def no_cache(monkeypatch):
+    monkeypatch.setenv("SLIDEJAX_NO_CACHE", "1")
+
+
+def run(argv, capsys):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def values(out, key):
+    line = next(line for line in out.splitlines() if line.startswith(key))
+    return [float(x) for x in line.split()[1:4]]
+
+
+def assert_image(path):
+    img = matplotlib.image.imread(path)
+    assert path.stat().st_size > 5000 and float(np.var(img[..., :3])) > 1e-3
+
+
+@pytest.mark.parametrize("command", [[], ["reproduce"], ["plan"], ["simulate"], ["batch"]])
+def test_help(command, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(command + ["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: slidejax") and len(out) > 200
+
+
+def bad_inputs(tmp):
+    good = "vertices = [[0, 0], [0.2, 0], [0, 0.1]]\nmu = 0.5\n"
+    files = {
+        "key.toml": good + "colour = 2\n",
+        "cross.toml": "vertices = [[0, 0], [0.3, 0.1], [0.3, 0], [0, 0.2]]\nmu = 0.5\n",
+        "mu.toml": "vertices = [[0, 0], [0.2, 0], [0, 0.1]]\nmu = -0.5\n",
+        "good.toml": good,
+        "cell.csv": "X,Y,theta\n1,2,3\n1,2,x3\n",
+        "goals.csv": "X,Y,theta\n1,2,3\n",
+    }
+    for name, text in files.items():
+        (tmp / name).write_text(text)
+    batch = ["batch", "--goals", tmp / "goals.csv", "--out", tmp / "out.csv", "--body"]
+    good_body = ["batch", "--body", tmp / "good.toml", "--goals"]
+    return [
+        (batch + [tmp / "key.toml"], ["unknown key 'colour'", "allowed keys"]),
+        (batch + [tmp / "cross.toml"], ["self-intersecting"]),
+        (batch + [tmp / "mu.toml"], ["mu must be > 0"]),
+        (batch + [tmp / "missing.toml"], ["missing.toml", "no such file"]),
+        (good_body + [tmp / "cell.csv", "--out", tmp / "out.csv"], ["line 3", "column 3 (theta)", "'x3'"]),
+        (good_body + [tmp / "nope.csv", "--out", tmp / "out.csv"], ["nope.csv", "no such file"]),
+        (good_body + [tmp / "goals.csv", "--out", tmp / "no" / "o.csv"], ["does not exist"]),
+        (
+            good_body + [tmp / "goals.csv", "--out", tmp / "o.csv", "--chunk-size", 0],
+            ["--chunk-size", ">= 1"],
+        ),
+        (["plan", "--body", tmp / "key.toml", "--goal", 1, 2, 3], ["unknown key 'colour'"]),
+        (["plan", "--body", tmp / "good.toml", "--goal", 1, "nan", 3], ["--goal", "finite"]),
+        (["simulate", "--body", tmp / "mu.toml", "--velocity", 1, 2, 3], ["mu must be > 0"]),
+    ]
+
+
+def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
+    (tmp_path / "out.csv").write_text("precious\n")
+    for argv, words in bad_inputs(tmp_path):
+        code, out, err = run(argv, capsys)
+        assert code == 2, (argv, err)
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        assert err.startswith(f"slidejax {argv[0]}: error: ")
+        for word in words:
+            assert word in err, (word, err)
+    assert (tmp_path / "out.csv").read_text() == "precious\n"  # nothing already written is lost
+    assert not list(tmp_path.glob("*.parts"))
+
+
+def test_plan_then_simulate_lands_on_the_goal(tmp_path, capsys):
+    """`plan` gives the paper's triangle answer; `simulate` of the printed velocity stops at
+    the goal (two commands, one physics)."""
+    code, out, err = run(
+        ["plan", "--body", TRIANGLE, "--goal", 1.5, 2, 1, "--plot", tmp_path / "p.png"], capsys
+    )
+    assert code == 0, err
+    v = values(out, "velocity")
+    assert "converged   True" in out and "message     converged" in out
+    assert np.all(np.abs(np.array(v) / PAPER_TRIANGLE - 1) <= 0.002)
+    assert_image(tmp_path / "p.png")
+    pictures = ["--plot", tmp_path / "s.png", "--animate", tmp_path / "s.gif"]
+    code, out, err = run(["simulate", "--body", TRIANGLE, "--velocity", *map(repr, v), *pictures], capsys)
+    assert code == 0, err
+    np.testing.assert_allclose(values(out, "final_pose"), [1.5, 2.0, 1.0], atol=1e-6)
+    assert_image(tmp_path / "s.png")
+    assert (tmp_path / "s.gif").stat().st_size > 5000
+
+
+def test_reproduce_command(tmp_path, capsys):
+    code, out, err = run(["reproduce", "--quick", "--out", tmp_path], capsys)
+    assert code == 0, err
+    assert (tmp_path / "reproduce.md").read_text() in out
+    for name in ("triangle", "rectangle", "pentagon", "uneven_rectangle"):
+        assert f"## {name}" in out
+        assert_image(tmp_path / f"{name}.png")
+
+
+# ---------------------------------------------------------------- real subprocesses
+def command():
+    script = Path(sys.executable).with_name("slidejax")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "slidejax.cli"]
+
+
+def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
+    """kill -9 a real `slidejax batch` after its first saved chunk; `--resume` then keeps
+    the saved rows (a marker put into them survives), plans only the rest, and the result
+    equals a clean run's, every goal once and in input order."""
+    rng = np.random.default_rng(1)
+    n, chunk = 48, 4
+    r, phi = rng.uniform(0.4, 2.0, n), rng.uniform(-np.pi, np.pi, n)
+    goals = np.stack([r * np.cos(phi), r * np.sin(phi), rng.uniform(-1.5, 1.5, n)], axis=1)
+    np.save(tmp_path / "goals.npy", goals)
+    env = dict(os.environ, SLIDEJAX_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("SLIDEJAX_NO_CACHE", None)
+    base = command() + ["batch", "--body", str(TRIANGLE), "--goals", str(tmp_path / "goals.npy")]
+    base += ["--chunk-size", str(chunk)]
+
+    def batch(out, *extra):
+        argv = base + ["--out", str(tmp_path / out), *extra]
+        return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    clean = batch("clean.csv")  # also fills the compilation cache for the runs below
+    out, err = clean.communicate(timeout=400)
+    assert clean.returncode == 0, err
+    assert "goal/s" in err and "48/48" in err  # the progress bar
+
+    victim = batch("plans.csv")
+    parts = tmp_path / "plans.csv.parts"
+    deadline = time.time() + 300
+    while not list(parts.glob("part_*.csv")) and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    victim.send_signal(signal.SIGKILL)
+    victim.communicate(timeout=60)
+    saved = sorted(parts.glob("part_*.csv"))
+    assert 1 <= len(saved) < n // chunk, "the kill should land between chunks"
+    assert not (tmp_path / "plans.csv").exists()
+    # Mark the saved rows (stop_time := -1) to see whether the resumed run redoes them.
+    marked = []
+    for p in saved:
+        start = int(p.stem.split("_")[1])
+        rows = [line.split(",") for line in p.read_text().splitlines()]
+        for i, row in enumerate(rows):
+            row[6] = "-1.0"
+            marked.append(start + i)
+        p.write_text("\n".join(",".join(row) for row in rows) + "\n")
+    shutil.copytree(parts, tmp_path / "kept")
+    code = subprocess.run(
+        base + ["--out", str(tmp_path / "plans.csv")], env=env, capture_output=True, text=True
+    )
+    assert code.returncode == 2 and "--resume" in code.stderr  # refuses to overwrite silently
+    assert sorted(p.name for p in parts.iterdir()) == sorted(p.name for p in (tmp_path / "kept").iterdir())
+
+    resumed = batch("plans.csv", "--resume")
+    out, err = resumed.communicate(timeout=400)
+    assert resumed.returncode == 0, err
+    assert f"resuming: {len(marked)} of {n} goals already done" in err
+    assert not parts.exists()
+    got, want = _io.read_results(tmp_path / "plans.csv"), _io.read_results(tmp_path / "clean.csv")
+    np.testing.assert_array_equal(
+        np.stack([got["X"], got["Y"], got["theta"]], 1), goals
+    )  # each once, in order
+    stop = got["stop_time"]
+    assert np.all(stop[marked] == -1.0)  # saved rows were kept, not recomputed
+    assert np.all(stop[np.setdiff1d(np.arange(n), marked)] > 0)
+    for name in _io.RESULT_COLUMNS:
+        a, b = got[name], want[name]
+        if name == "stop_time":
+            a, b = np.delete(a, marked), np.delete(b, marked)
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    assert np.mean(got["converged"]) > 0.9

@@ -1,0 +1,438 @@
+"""Sliding dynamics (paper eqs. 8-9) and the stop event, against closed forms and known physics.
+
+Every simulation runs through a few module-level jitted, vmapped functions, each called on
+a whole batch of velocities, so that each test compiles once.
+"""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import L_SHAPE, MU, RECTANGLE, RHO, G
+from helpers import central_difference, half_annulus, regular_polygon
+from scipy import integrate, optimize, special
+
+import slidejax as sj
+
+STOP = sj.SolverSettings().stop_speed  # 1e-4 m/s
+
+
+@eqx.filter_jit
+def run_batch(body, velocities, settings=sj.SolverSettings()):
+    return jax.vmap(lambda v: sj.simulate(body, v, settings=settings))(velocities)
+
+
+@eqx.filter_jit
+def run_batch_from(body, velocities, starts):
+    return jax.vmap(lambda v, s: sj.simulate(body, v, s))(velocities, starts)
+
+
+@eqx.filter_jit
+def run_batch_ts(body, velocities, ts):
+    return jax.vmap(lambda v: sj.simulate(body, v, ts=ts))(velocities)
+
+
+def unit(a):
+    a = np.asarray(a, dtype=float)
+    return a / np.linalg.norm(a)
+
+
+# ------------------------------------------------------------------ shared triangle batch
+TRANSLATIONS = np.array([[1.0, 0.0, 0.0], [-0.6, 2.2, 0.0], [3.0, -4.0, 0.0], [0.05, 0.02, 0.0]])
+N_RANDOM = 1000
+
+
+def random_velocities(n, seed=1):
+    """Speeds uniform in 0.1-5 m/s, random direction, spin uniform in -30..30 rad/s."""
+    rng = np.random.default_rng(seed)
+    speed, direction = rng.uniform(0.1, 5.0, n), rng.uniform(0.0, 2 * np.pi, n)
+    return np.stack([speed * np.cos(direction), speed * np.sin(direction), rng.uniform(-30, 30, n)], 1)
+
+
+START_IDX = np.array([0, 5, 17, 400, 999])  # a translation and random launches, moved
+
+
+def moved_starts():
+    """Random start poses, and the launch velocities of START_IDX rotated by their angle."""
+    rng = np.random.default_rng(3)
+    n = len(START_IDX)
+    return np.stack([rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.uniform(-4, 4, n)], 1)
+
+
+@pytest.fixture(scope="module")
+def triangle_runs(triangle):
+    """One compiled, vmapped call: the pure translations, 1000 random velocities (all from the
+    origin), then the START_IDX launches from moved start poses."""
+    vs = np.concatenate([TRANSLATIONS, random_velocities(N_RANDOM)])
+    starts = moved_starts()
+    c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
+    v = vs[START_IDX]
+    vrot = np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], 1)
+    all_v = np.concatenate([vs, vrot])
+    all_starts = np.concatenate([np.zeros_like(vs), starts])
+    tr = jax.tree_util.tree_map(
+        np.asarray, run_batch_from(triangle, jnp.asarray(all_v), jnp.asarray(all_starts))
+    )
+    n = len(vs)
+    return vs, jax.tree_util.tree_map(lambda a: a[:n], tr), jax.tree_util.tree_map(lambda a: a[n:], tr)
+
+
+def check_translation(v0, tr, body):
+    """Constant deceleration mu g along -v until the speed is STOP: closed-form stop and pose."""
+    speed = np.linalg.norm(v0[:2])
+    a = float(body.mu * body.g)
+    np.testing.assert_allclose(tr.stop_time, (speed - STOP) / a, rtol=1e-8)
+    dist = (speed**2 - STOP**2) / (2 * a)
+    np.testing.assert_allclose(tr.final_pose[:2], dist * unit(v0[:2]), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(tr.final_velocity[:2], STOP * unit(v0[:2]), rtol=1e-6, atol=1e-15)
+    assert abs(tr.final_pose[2]) < 1e-9 and abs(tr.final_velocity[2]) < 1e-9
+    # and, with the stop threshold -> 0, the textbook v^2/(2 mu g) and v/(mu g):
+    np.testing.assert_allclose(
+        np.linalg.norm(tr.final_pose[:2]), speed**2 / (2 * a), rtol=max(1e-6, 1.01 * STOP**2 / speed**2)
+    )
+    np.testing.assert_allclose(tr.stop_time, speed / a, rtol=max(1e-6, 1.01 * STOP / speed))
+
+
+def test_translation_triangle(triangle_runs, triangle):
+    """Pure translation of the triangle: distance v^2/(2 mu g), stop time v/(mu g), no rotation
+    (the torque about the COM vanishes for w = 0 whatever the shape); each batch element stops
+    at its own time with status STOPPED."""
+    vs, tr, _ = triangle_runs
+    for i in range(len(TRANSLATIONS)):
+        check_translation(vs[i], jax.tree_util.tree_map(lambda a: a[i], tr), triangle)
+    assert np.all(tr.status[: len(TRANSLATIONS)] == sj.SimulationStatus.STOPPED)
+    assert len(np.unique(tr.stop_time[: len(TRANSLATIONS)])) == len(TRANSLATIONS)
+
+
+TS = np.linspace(0.0, 1.2, 25)
+
+
+L_VELOCITIES = np.array([[1.5, 0.5, 0.0], [-0.2, -3.0, 0.0], [2.0, 1.0, 12.0], [0.5, -1.0, -25.0]])
+
+
+@pytest.fixture(scope="module")
+def l_shape():
+    return sj.Body.polygon(L_SHAPE, RHO, MU, G)
+
+
+def test_translation_non_convex(l_shape):
+    """Pure translation of the non-convex L: the same closed forms, no rotation."""
+    tr = jax.tree_util.tree_map(np.asarray, run_batch(l_shape, jnp.asarray(L_VELOCITIES[:2])))
+    assert np.all(tr.status == sj.SimulationStatus.STOPPED)
+    for i in (0, 1):
+        check_translation(L_VELOCITIES[i], jax.tree_util.tree_map(lambda a: a[i], tr), l_shape)
+
+
+@pytest.fixture(scope="module")
+def l_shape_runs(l_shape):
+    """The L launched with `ts` recorded past the stop (0 to 1.2 s; the runs stop by 0.7 s)."""
+    tr = run_batch_ts(l_shape, jnp.asarray(L_VELOCITIES), jnp.asarray(TS))
+    return l_shape, L_VELOCITIES, jax.tree_util.tree_map(np.asarray, tr)
+
+
+def test_ts_states_follow_motion_and_hold_after_stop(l_shape_runs):
+    """Recorded states: x(t) = v t - mu g t^2/2 along v for a translation, and every state
+    after the stop time equals the final state (the body is at rest)."""
+    body, vs, tr = l_shape_runs
+    a = MU * G
+    # the same runs without `ts` give the final state and stop time
+    plain = jax.tree_util.tree_map(np.asarray, run_batch(body, jnp.asarray(vs[:2])))
+    np.testing.assert_allclose(tr.stop_time[:2], plain.stop_time, rtol=1e-9)
+    np.testing.assert_allclose(tr.final_pose[:2], plain.final_pose, rtol=1e-9, atol=1e-12)
+    assert np.all(tr.status == sj.SimulationStatus.STOPPED)
+    for i in range(len(vs)):
+        ts, states, t_stop = tr.ts[i], tr.states[i], tr.stop_time[i]
+        np.testing.assert_allclose(states[0], np.concatenate([[0, 0, 0], vs[i]]), atol=1e-15)
+        after = ts > t_stop
+        assert after.sum() >= 3, "choose TS past the stop"
+        final = np.concatenate([tr.final_pose[i], tr.final_velocity[i]])
+        np.testing.assert_array_equal(states[after], np.broadcast_to(final, states[after].shape))
+        assert np.all(np.isfinite(states))
+        if vs[i, 2] == 0.0:
+            speed, u = np.linalg.norm(vs[i, :2]), unit(vs[i, :2])
+            before = ts <= t_stop
+            t = ts[before]
+            np.testing.assert_allclose(states[before, :2], np.outer(speed * t - a * t**2 / 2, u), atol=1e-9)
+            np.testing.assert_allclose(states[before, 3:5], np.outer(speed - a * t, u), atol=1e-9)
+        else:  # the speed never grows: friction only dissipates
+            l2 = float(body.inertia / body.mass)
+            s = np.sqrt(states[:, 3] ** 2 + states[:, 4] ** 2 + l2 * states[:, 5] ** 2)
+            assert np.all(np.diff(s) <= 1e-12)
+
+
+# ---------------------------------------------------------------------------- pure spin
+def _abs_r_rectangle(a, b):
+    """Integral of |r| over [-a, a] x [-b, b] (closed form, see test_friction)."""
+    d = np.hypot(a, b)
+    return 4 * (2 * a * b * d + a**3 * np.log((b + d) / a) + b**3 * np.log((a + d) / b)) / 6
+
+
+@pytest.mark.parametrize(
+    "friction, rtol", [(sj.EdgeIntegrals(), 1e-8), (sj.GaussQuadrature(), 3e-3)], ids=["edges", "gauss"]
+)
+def test_pure_spin_rectangle(friction, rtol):
+    """Spin about the COM of the rectangle: constant deceleration alpha = mu g rho int|r| dA / I,
+    stop when L|w| = STOP: time (w0 - w_s)/alpha, angle (w0^2 - w_s^2)/(2 alpha), no drift.
+    EdgeIntegrals is exact; the 144-node Gauss cloud is within its torque error (~1e-3)."""
+    body = sj.Body.polygon(RECTANGLE, RHO, MU, G, friction=friction)
+    inertia = RHO * 0.02 * (0.2**2 + 0.1**2) / 12
+    alpha = MU * G * RHO * _abs_r_rectangle(0.1, 0.05) / inertia
+    w_stop = STOP / np.sqrt(inertia / (RHO * 0.02))
+    w0 = np.array([2.0, -7.0, 30.0])
+    tr = jax.tree_util.tree_map(np.asarray, run_batch(body, jnp.asarray([[0, 0, w] for w in w0])))
+    assert np.all(tr.status == sj.SimulationStatus.STOPPED)
+    np.testing.assert_allclose(tr.stop_time, (np.abs(w0) - w_stop) / alpha, rtol=rtol)
+    np.testing.assert_allclose(
+        tr.final_pose[:, 2], np.sign(w0) * (w0**2 - w_stop**2) / (2 * alpha), rtol=rtol
+    )
+    drift = 1e-12 if isinstance(friction, sj.EdgeIntegrals) else 1e-3
+    assert np.max(np.abs(tr.final_pose[:, :2])) < drift
+
+
+# ---------------------------------------------------- disk and ring: the limiting v/(R w)
+def _annulus_phi_integrals(r, rho):
+    """int_0^2pi D^(-1/2) dphi and int_0^2pi D^(1/2) dphi, D = r^2 + rho^2 - 2 r rho sin(phi),
+    as complete elliptic integrals of parameter m = 4 r rho / (r + rho)^2."""
+    s = r + rho
+    m = 4 * r * rho / s**2
+    return 4 * special.ellipk(m) / s, 4 * s * special.ellipe(m)
+
+
+def annulus_force_torque(r, a):
+    """Mass-averaged friction of a uniform annulus a <= rho <= 1 moving at v = r (along x) with
+    w = 1, in units of mu g: force along -v and torque, by polar integration.
+
+    A point at (rho, phi) moves at u = (r - rho sin phi, rho cos phi), |u|^2 = D, and
+    r - rho sin phi = (r^2 - rho^2 + D)/(2r),  rho^2 - r rho sin phi = (rho^2 - r^2 + D)/2,
+    so the phi integrals reduce to the two elliptic ones; rho is left to scipy's quad."""
+
+    def force(rho):
+        inv, sq = _annulus_phi_integrals(r, rho)
+        return ((r * r - rho * rho) * inv + sq) / (2 * r) * rho
+
+    def torque(rho):
+        inv, sq = _annulus_phi_integrals(r, rho)
+        return ((rho * rho - r * r) * inv + sq) / 2 * rho
+
+    pts = [r] if a < r < 1 else None
+    area = np.pi * (1 - a * a)
+    return [
+        integrate.quad(f, a, 1, points=pts, epsabs=1e-13, epsrel=1e-12, limit=200)[0] / area
+        for f in (force, torque)
+    ]
+
+
+def annulus_fixed_ratio(a):
+    """The ratio r = v/(R_out w) that the motion keeps: (dv/dt)/v = (dw/dt)/w, i.e.
+    F(r)/r = T(r)/k^2 with k^2 = I/(m R_out^2) = (1 + a^2)/2."""
+    k2 = (1 + a * a) / 2
+    return optimize.brentq(
+        lambda r: (lambda f, t: f / r - t / k2)(*annulus_force_torque(r, a)), 0.2, 2.0, xtol=1e-12
+    )
+
+
+def test_annulus_reduction_matches_direct_quadrature():
+    """The elliptic reduction of the phi integral equals a direct quad over phi (spot check)."""
+    r, rho = 0.7, 0.55
+    direct = integrate.quad(
+        lambda p: (r - rho * np.sin(p)) / np.sqrt(r * r + rho * rho - 2 * r * rho * np.sin(p)),
+        0,
+        2 * np.pi,
+        epsabs=1e-13,
+        epsrel=1e-12,
+        limit=200,
+    )[0]
+    inv, sq = _annulus_phi_integrals(r, rho)
+    np.testing.assert_allclose(((r * r - rho * rho) * inv + sq) / (2 * r), direct, rtol=1e-11)
+    np.testing.assert_allclose(annulus_fixed_ratio(0.0), 0.653, atol=5e-4)  # the known disk value
+
+
+R_OUT = 0.1
+# initial ratios v0/(R w0) from 0.3 to 3, mixed directions and spin signs
+DISK_V0 = np.array(
+    [[0.3, 0.0, 10.0], [0.7, 0.7, -10.0], [-2.0, 1.0, 20.0], [0.0, -3.0, -10.0], [1.5, 0.0, 5.0]]
+)
+DISK_SETTINGS = sj.SolverSettings(stop_speed=1e-5)
+
+
+def final_ratio(tr):
+    vf = np.asarray(tr.final_velocity)
+    return np.hypot(vf[:, 0], vf[:, 1]) / (R_OUT * np.abs(vf[:, 2]))
+
+
+def test_disk_limit_ratio():
+    """Uniform disk (regular 64-gon, exact friction): translation and spin die out together with
+    v/(R w) -> 0.653 (Farkas et al. 2003), from any initial ratio; checked at the stop event
+    (speed 1e-5 m/s), against 0.653 and the independent polar-integral fixed point."""
+    body = sj.Body.polygon(regular_polygon(64, R_OUT), RHO, MU, G, friction=sj.EdgeIntegrals())
+    tr = run_batch(body, jnp.asarray(DISK_V0), DISK_SETTINGS)
+    assert np.all(np.asarray(tr.status) == sj.SimulationStatus.STOPPED)
+    ratio = final_ratio(tr)
+    np.testing.assert_allclose(ratio, 0.653, atol=0.01)
+    np.testing.assert_allclose(ratio, annulus_fixed_ratio(0.0), atol=0.005)
+
+
+@pytest.mark.parametrize("a", [0.9, 0.95])
+def test_ring_limit_ratio(a):
+    """Thin uniform ring (annulus r_in/r_out = a from two non-convex half-annuli, 128 chords):
+    v/(R_out w) at the stop equals the polygon-free fixed point from polar integration (to 0.003),
+    and a thin ring keeps v ~ R w: within 0.05 of 1 on the mean radius (observed 1.0001) and on
+    the outer radius (observed 0.9506 at a = 0.9)."""
+    segs = 64
+    body = sj.Body.regions(
+        [
+            (half_annulus(a * R_OUT, R_OUT, segs, True), RHO),
+            (half_annulus(a * R_OUT, R_OUT, segs, False), RHO),
+        ],
+        MU,
+        G,
+        friction=sj.EdgeIntegrals(),
+    )
+    expected = annulus_fixed_ratio(a)
+    tr = run_batch(body, jnp.asarray(DISK_V0), DISK_SETTINGS)
+    assert np.all(np.asarray(tr.status) == sj.SimulationStatus.STOPPED)
+    ratio = final_ratio(tr)
+    np.testing.assert_allclose(ratio, expected, atol=0.003)
+    mean = (1 + a) / 2
+    assert abs(expected / mean - 1) < 0.05  # 9e-4 for a = 0.9
+    np.testing.assert_allclose(ratio / mean, 1.0, atol=0.05)
+    # on the outer radius too, though with little margin at a = 0.9 (r = 0.9508)
+    assert abs(expected - 1) < 0.05
+    np.testing.assert_allclose(ratio, 1.0, atol=0.05)
+
+
+def test_translation_and_rotation_stop_together(triangle_runs, triangle):
+    """At the stop event both the COM speed and the spin are small (|v| < STOP, L|w| < STOP);
+    and neither died first: over 1000 random launches of the triangle the final ratio
+    |v|/(L|w|) stays between 0.05 and 100 (observed 0.14-28), never ~0 or ~inf."""
+    vs, tr, _ = triangle_runs
+    rnd = slice(len(TRANSLATIONS), None)
+    v, w = tr.final_velocity[rnd, :2], tr.final_velocity[rnd, 2]
+    l = float(jnp.sqrt(triangle.inertia / triangle.mass))
+    speed = np.linalg.norm(v, axis=1)
+    assert np.all(speed <= STOP * (1 + 1e-6)) and np.all(l * np.abs(w) <= STOP * (1 + 1e-6))
+    np.testing.assert_allclose(np.hypot(speed, l * w), STOP, rtol=1e-6)
+    q = speed / (l * np.abs(w))
+    assert np.all((q > 0.05) & (q < 100)), (q.min(), q.max())
+
+
+def test_no_grinding_random_launches(triangle_runs):
+    """1000 random launches of the triangle (default smoothed GaussQuadrature), one vmapped call:
+    all stop, with a modest number of solver steps (observed max 190, mean 98)."""
+    vs, tr, _ = triangle_runs
+    rnd = slice(len(TRANSLATIONS), None)
+    steps = tr.steps[rnd]
+    print(f"steps over {N_RANDOM} random launches: max {steps.max()}, mean {steps.mean():.1f}")
+    assert np.all(tr.status[rnd] == sj.SimulationStatus.STOPPED)
+    assert steps.max() < 300
+    assert steps.mean() < 150
+    assert np.all(np.isfinite(tr.final_pose[rnd]))
+
+
+def test_max_steps_status(triangle):
+    """With max_steps=5 the solver cannot reach the stop: status MAX_STEPS and its message."""
+    tr = run_batch(triangle, jnp.asarray(random_velocities(3)), sj.SolverSettings(max_steps=5))
+    assert np.all(np.asarray(tr.status) == sj.SimulationStatus.MAX_STEPS)
+    assert all("max_steps" in m for m in tr.message)
+
+
+def test_start_pose_invariance(triangle_runs):
+    """Starting at (x0, y0, th0) with the velocity rotated by th0 gives the run from the origin,
+    rigidly moved: same stop time, final pose R(th0) p + (x0, y0), angle th0 + theta."""
+    _, ref, tr = triangle_runs
+    starts = moved_starts()
+    c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
+    p = ref.final_pose[START_IDX]
+    moved = np.stack(
+        [
+            starts[:, 0] + c * p[:, 0] - s * p[:, 1],
+            starts[:, 1] + s * p[:, 0] + c * p[:, 1],
+            starts[:, 2] + p[:, 2],
+        ],
+        1,
+    )
+    assert np.all(tr.status == sj.SimulationStatus.STOPPED)
+    # the world-frame runs take different steps; solver rtol 1e-9 on |theta| up to ~20 rad
+    # allows ~2e-8 (observed 1.5e-8)
+    np.testing.assert_allclose(tr.final_pose, moved, rtol=0, atol=2e-7)
+    np.testing.assert_allclose(tr.stop_time, ref.stop_time[START_IDX], rtol=1e-8)
+
+
+# --------------------------------------------------------------------------- gradients
+def _outputs(body, x, adjoint):
+    """(X, Y, theta, t_stop) after a slide with velocity x[:3] and friction coefficient x[3]."""
+    tr = sj.simulate(body.replace(mu=x[3]), x[:3], adjoint=adjoint)
+    return jnp.concatenate([tr.final_pose, tr.stop_time[None]])
+
+
+@eqx.filter_jit
+def outputs_batch(body, xs):
+    return jax.vmap(lambda x: _outputs(body, x, diffrax.RecursiveCheckpointAdjoint()))(xs)
+
+
+@eqx.filter_jit
+def jac_forward(body, x):
+    return jax.jacfwd(lambda x: _outputs(body, x, diffrax.ForwardMode()))(x)
+
+
+@eqx.filter_jit
+def jac_reverse(body, x):
+    return jax.jacrev(lambda x: _outputs(body, x, diffrax.RecursiveCheckpointAdjoint()))(x)
+
+
+GRAD_POINTS = [
+    np.array([1.0, 0.5, 3.0, 0.5]),
+    np.array([2.0, -1.0, -15.0, 0.4]),
+    np.array([1.0, 0.5, 0.0, 0.5]),
+]
+
+
+@pytest.fixture(scope="module")
+def triangle_jacobians(triangle):
+    out = []
+    for x in GRAD_POINTS:
+        xj = jnp.asarray(x)
+        fd = central_difference(
+            lambda p: outputs_batch(triangle, jnp.asarray(p)),
+            x,
+            1e-4 * np.maximum(np.abs(x), 1.0),
+            batched=True,
+        )
+        out.append((x, np.asarray(jac_forward(triangle, xj)), np.asarray(jac_reverse(triangle, xj)), fd))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["jacfwd", "jacrev"])
+def test_gradients_match_finite_differences(triangle_jacobians, mode):
+    """d(final pose, stop time)/d(velocity, mu) by jax.jacfwd (ForwardMode adjoint) and jax.jacrev
+    (RecursiveCheckpointAdjoint) equal central differences (relative step 1e-4; observed
+    agreement 2e-7 of the largest entry), the stop time's own dependence included."""
+    for x, jf, jr, fd in triangle_jacobians:
+        jac = jf if mode == "jacfwd" else jr
+        assert np.all(np.isfinite(jac))
+        scale = np.abs(fd).max(axis=1, keepdims=True)  # per output row
+        err = np.abs(jac - fd) - (1e-5 * np.abs(fd) + 1e-5 * scale)
+        assert np.all(err <= 0), (x, jac, fd)
+
+
+def test_gradients_pure_translation_closed_form(triangle_jacobians):
+    """For w0 = 0: X = v_x (V^2 - s^2)/(2 mu g V), t = (V - s)/(mu g), s the stop speed, so
+    dX/dv, dt/dv and d/dmu = -(.)/mu are known in closed form; both AD modes give them."""
+    x, jf, jr, _ = triangle_jacobians[2]
+    vx, vy, _, mu = x
+    v = np.array([vx, vy])
+    speed = np.linalg.norm(v)
+    a = mu * G
+    pos = v * (speed**2 - STOP**2) / (2 * a * speed)
+    dpos = (np.eye(2) * (speed - STOP**2 / speed) + np.outer(v, v) / speed**2 * (speed + STOP**2 / speed)) / (
+        2 * a
+    )
+    t = (speed - STOP) / a
+    for jac in (jf, jr):
+        np.testing.assert_allclose(jac[:2, :2], dpos, rtol=1e-7)
+        np.testing.assert_allclose(jac[:2, 3], -pos / mu, rtol=1e-7)
+        np.testing.assert_allclose(jac[3, :2], v / (speed * a), rtol=1e-7)
+        np.testing.assert_allclose(jac[3, 3], -t / mu, rtol=1e-7)
+        np.testing.assert_allclose(jac[2, [0, 1, 3]], 0.0, atol=1e-12)  # no rotation is started
