@@ -8,10 +8,12 @@ component). Reports success rates, mean iterations, mean initial-value problems
 (`Plan.ode_solves`, the automatic guess's own solves included), compiled wall time per plan
 (one goal per call, and a vmapped batch), and residual-vs-iteration plots of the examples.
 
-    .venv/bin/python benchmarks/broyden_vs_exact.py [--goals 40] [--batch 40] [--single 10]
+    .venv/bin/python benchmarks/broyden_vs_exact.py [--goals 20] [--batch 20] [--single 5] [--basin 11]
 
-Writes benchmarks/results/broyden_vs_exact.{md,json,png}. The defaults fit in 10 minutes
-on a 2-core machine; `--goals 1000 --batch 1000` is the full-size run.
+Writes benchmarks/results/broyden_vs_exact.{md,json,png}; the notebook
+notebooks/02_broyden_vs_exact.ipynb plots the JSON (histories, costs, basins of attraction).
+The defaults fit in 10 minutes on a busy 2-core machine, where 16 compilations take about
+half of that; `--goals 1000 --batch 1000 --basin 15` is the full-size run.
 """
 
 from __future__ import annotations
@@ -175,6 +177,12 @@ def solve_examples(single, bodies, guesses):
     return out
 
 
+def full_size_minutes(meta, results):
+    """Compilation once, plus everything that scales with the number of goals, at 1000."""
+    compile_s = sum(r["compile_s"] for r in results.values())
+    return (compile_s + (meta["wall_s"] - compile_s) * 1000 / meta["goals_per_shape"]) / 60
+
+
 def _pct(r):
     return "/".join(f"{100 * r[s]['success']:.0f}" for s in RANDOM_SHAPES)
 
@@ -189,8 +197,9 @@ def markdown(meta, results):
         f"mu = {MU}, rho = {RHO} kg/m^2, tolerance 1e-6 m / rad, at most 40 iterations.",
         "",
         f"Random goals: {n} per shape ({', '.join(RANDOM_SHAPES)}), distance 0.05-3 m, any direction, "
-        "rotation -3..3 rad. The brief asks for 1000; this machine does about 10-20 plans a second, "
-        "so the default is smaller to finish in 10 minutes (`--goals 1000 --batch 1000` runs the full size).",
+        f"rotation -3..3 rad. The brief asks for 1000 per shape; on this machine that would take about "
+        f"{full_size_minutes(meta, results):.0f} minutes (`--goals 1000 --batch 1000`), so the default "
+        "run is smaller, to finish in 10 minutes.",
         "",
         "## Paper examples (g = 9.8; the triangle from the automatic guess, the others from the paper's)",
         "",
@@ -224,7 +233,7 @@ def markdown(meta, results):
         "perturbed by 10/30/60 % (relative, random sign per component); mean iterations and "
         "initial-value problems over converged plans from the automatic guess (its 2 solves "
         "included); compiled wall time per plan, one goal per call and in vmapped batches of "
-        f"{meta['batch']}; compilation time of both.",
+        f"{meta['batch']} (fastest of 3 rounds, interleaved over the solvers); compilation time of both.",
         "",
         "| method/formulation | auto | 10 % | 30 % | 60 % | iterations | ode solves | ms/plan single "
         "| ms/plan batched | compile s |",
@@ -239,6 +248,20 @@ def markdown(meta, results):
             f"{_pct(r['perturbed_60'])} | {it:.2f} | {so:.1f} | {1e3 * r['time_single_s']:.0f} | "
             f"{1e3 * r['time_batched_s']:.0f} | {r['compile_s']:.0f} |"
         )
+    basins = [(k, r["basin"]) for k, r in results.items() if "basin" in r]
+    if basins:
+        b = basins[0][1]
+        lines += [
+            "",
+            f"Basins of attraction, triangle example, {len(b['scales'])} x {len(b['spins'])} guesses: the "
+            "answer's speed scaled by 1/16..16 and its spin replaced by -8..8 times its own "
+            "(plotted in notebooks/02_broyden_vs_exact.ipynb):",
+            "",
+        ]
+        for key, b in basins:
+            c, it = np.asarray(b["converged"], bool), np.asarray(b["iterations"])
+            conv = f"{100 * c.mean():.0f} % converge"
+            lines.append(f"- {key}: {conv}, mean {it[c].mean():.1f} / max {it[c].max()} iterations")
     return "\n".join(lines) + "\n"
 
 
@@ -264,8 +287,8 @@ def plot(path, results):
 
 def basin(single, body, goal, answer, n):
     """Converged? and iterations from an n x n grid of guesses: the answer's speed scaled by
-    0.25..4 (log-spaced, stop time alike) and its spin replaced by -1..3 times its own."""
-    scales, spins = np.geomspace(0.25, 4.0, n), np.linspace(-1.0, 3.0, n)
+    1/16..16 (log-spaced, stop time alike) and its spin replaced by -8..8 times its own."""
+    scales, spins = np.geomspace(1 / 16, 16.0, n), np.linspace(-8.0, 8.0, n)
     guesses = [np.r_[k * answer[:2], f * answer[2], k * answer[3]] for f in spins for k in scales]
     p, _ = run_single(single, [body] * len(guesses), [goal] * len(guesses), guesses)
     shape = (n, n)  # rows: spin factor, columns: speed scale
@@ -277,13 +300,27 @@ def basin(single, body, goal, answer, n):
     }
 
 
+def timings(compiled, rb, goals, auto, args, repeats=3):
+    """Wall time per plan, one goal per call and vmapped, round-robin over the solvers and
+    the fastest of `repeats` rounds, so that a busy machine's drift hits all of them alike."""
+    m, best = min(args.single, len(goals)), {}
+    idx = np.arange(min(args.batch, len(goals)))
+    for _ in range(repeats):
+        for key, (single, batched) in compiled.items():
+            _, t1 = run_single(single, rb[:m], goals[:m], auto[:m])
+            _, t2 = run_batched(batched, [rb[i] for i in idx], goals[idx], auto[idx], args.batch)
+            old = best.get(key, (np.inf, np.inf))
+            best[key] = (min(old[0], t1), min(old[1], t2))
+    return best
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--goals", type=int, default=40, help="random goals per shape")
-    ap.add_argument("--batch", type=int, default=40, help="rows per vmapped call")
-    ap.add_argument("--single", type=int, default=10, help="goals timed one per call")
+    ap.add_argument("--goals", type=int, default=20, help="random goals per shape")
+    ap.add_argument("--batch", type=int, default=20, help="rows per vmapped call")
+    ap.add_argument("--single", type=int, default=5, help="goals timed one per call")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--basin", type=int, default=15, help="basin grid size (triangle example)")
+    ap.add_argument("--basin", type=int, default=11, help="basin grid size (triangle example)")
     ap.add_argument("--basin-methods", default="newton/event,broyden/event", help="comma-separated")
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     ap.add_argument("--formulations", default=",".join(FORMULATIONS), help="comma-separated subset")
@@ -303,24 +340,21 @@ def main(argv=None):
     auto = np.concatenate([np.asarray(v0), np.asarray(t0)[:, None]], axis=1)
     signs = rng.choice([-1.0, 1.0], size=(len(PERTURB), len(goals), 4))
 
-    results, reference = {}, None
+    results, compiled, reference = {}, {}, None
     for formulation in args.formulations.split(","):
         for method in args.methods.split(","):
             key = f"{method}/{formulation}"
             print(f"[{time.perf_counter() - t_start:5.0f} s] {key}", flush=True)
             single, batched, t_compile = planner(method, formulation, rb[0], goals[0], auto[0], args.batch)
+            compiled[key] = (single, batched)
             r = {"compile_s": t_compile}
             r["examples"] = {"9.8": solve_examples(single, bodies, ex_guess)}
             r["examples"]["9.81"] = solve_examples(single, bodies_981, ex_guess)
-            m = min(args.single, len(goals))
-            _, r["time_single_s"] = run_single(single, rb[:m], goals[:m], auto[:m])
-            p_auto, r["time_batched_s"] = run_batched(batched, rb, goals, auto, args.batch)
+            p_auto, _ = run_batched(batched, rb, goals, auto, args.batch)
             r["auto"] = by_shape(p_auto, which, ROUNDS)
             if reference is None:  # Newton/event from the automatic guess gives the answers
                 ok = np.asarray(p_auto.converged)
-                reference = np.concatenate(
-                    [np.asarray(p_auto.velocity), np.asarray(p_auto.stop_time)[:, None]], 1
-                )
+                reference = np.c_[np.asarray(p_auto.velocity), np.asarray(p_auto.stop_time)]
             for j, frac in enumerate(PERTURB):
                 start = reference * (1.0 + frac * signs[j])
                 pp, _ = run_single(single, [b for b, o in zip(rb, ok) if o], goals[ok], start[ok])
@@ -331,6 +365,9 @@ def main(argv=None):
                 goal = np.asarray(EXAMPLES["triangle"][0], dtype=float)
                 r["basin"] = basin(single, bodies["triangle"], goal, answer, args.basin)
             results[key] = r
+    print(f"[{time.perf_counter() - t_start:5.0f} s] timing", flush=True)
+    for key, (t1, t2) in timings(compiled, rb, goals, auto, args).items():
+        results[key]["time_single_s"], results[key]["time_batched_s"] = t1, t2
     meta = {
         "goals_per_shape": args.goals,
         "batch": args.batch,

@@ -14,7 +14,12 @@ iteration is fixed (good under `vmap`, where a batch runs in lock-step):
 Globalisation is backtracking across iterations: a trial that does not decrease the
 residual norm enough (or whose simulation failed) is rejected and the next trial takes half
 the step along the direction from the current point. `line_search=False` accepts every
-finite trial, as the paper's algorithms do.
+finite trial, as the paper's algorithms do. A singular Jacobian, a non-finite iterate or a
+step length below `min_step` (no decrease found: a stall) stops the solver, and `terminate`
+then returns an optimistix failure (`singular`, `nonfinite`, `nonlinear_divergence`), so
+that `throw=True` raises and `sol.result` tells. `Newton` and `FDNewton` spend their first
+step evaluating the starting point (their `init` evaluates nothing): the residual and
+Jacobian evaluation is then compiled once, not twice.
 """
 
 from __future__ import annotations
@@ -82,25 +87,43 @@ class _Shooting(optx.AbstractRootFinder):
     line_search: bool = True
     min_step: float = 2.0**-10
     fd_step: float = 3e-5
-    _secant = False
+    _secant = False  # keep the Jacobian a rejected trial brings (a secant update is valid anyway)
+    _lazy_start = False  # evaluate the start inside the first `step` (see `init`)
 
     def _start(self, fn, s, args):
+        """(residual, ok, Jacobian, solves) at the starting point, for eager starts."""
         raise NotImplementedError
 
     def _trial(self, fn, s_new, args, state, step):
         raise NotImplementedError
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        k = int(options.get("history", 1))
+        history = jnp.full((k,), jnp.nan, y.dtype)
+        iterates = jnp.full((k, y.shape[0]), jnp.nan, y.dtype)
+        if self._lazy_start:
+            # The first `step` evaluates y itself (a zero step, accepted unless it fails), so
+            # the residual-and-Jacobian evaluation is compiled once, not twice.
+            n = f_struct.shape[0]
+            return ShootingState(
+                count=jnp.asarray(-1, jnp.int32),
+                history=history,
+                iterates=iterates,
+                f=jnp.zeros((n,), f_struct.dtype),
+                ok=jnp.asarray(False),
+                jac=jnp.eye(n, y.shape[0], dtype=f_struct.dtype),
+                step_length=jnp.asarray(0.0, f_struct.dtype),
+                ode_solves=jnp.asarray(0, jnp.int32),
+                code=jnp.asarray(PlanStatus.CONVERGED, jnp.int32),
+                done=jnp.asarray(False),
+            )
         f, ok, jac, solves = self._start(fn, y, args)
         bad = ~(ok & _finite(f) & _finite(jac))
         code = jnp.where(bad, PlanStatus.SIMULATION_FAILED, PlanStatus.CONVERGED)
-        k = int(options.get("history", 1))
-        history = jnp.full((k,), jnp.nan, f.dtype).at[0].set(self.norm(f))
-        iterates = jnp.full((k, y.shape[0]), jnp.nan, f.dtype).at[0].set(y)
         return ShootingState(
             count=jnp.asarray(0, jnp.int32),
-            history=history,
-            iterates=iterates,
+            history=history.at[0].set(self.norm(f)),
+            iterates=iterates.at[0].set(y),
             f=f,
             ok=ok,
             jac=jac,
@@ -118,9 +141,10 @@ class _Shooting(optx.AbstractRootFinder):
         s_new = y + step
         f_new, ok_new, jac_new, solves = self._trial(fn, s_new, args, state, step)
         usable = ok_new & _finite(f_new) & _finite(jac_new)
+        first = state.count < 0  # the lazy start's evaluation of the starting point
         if self.line_search:
             decrease = _norm(f_new) <= (1.0 - 1e-4 * state.step_length) * _norm(state.f)
-            accept = usable & (decrease | (self.norm(f_new) <= self.atol))
+            accept = usable & (decrease | (self.norm(f_new) <= self.atol) | first)
         else:
             accept = usable
         y_out = jnp.where(accept, s_new, y)
@@ -139,6 +163,7 @@ class _Shooting(optx.AbstractRootFinder):
             ),
         )
         code = jnp.where(~_finite(s_new) & ~singular, PlanStatus.NONFINITE, code)
+        code = jnp.where(first & ~usable, PlanStatus.SIMULATION_FAILED, code)
         f_out = jnp.where(accept, f_new, state.f)
         count = state.count + 1
         new_state = ShootingState(
@@ -151,7 +176,7 @@ class _Shooting(optx.AbstractRootFinder):
             step_length=length,
             ode_solves=state.ode_solves + solves,
             code=code.astype(jnp.int32),
-            done=singular | stalled | (code == PlanStatus.NONFINITE),
+            done=singular | stalled | (code == PlanStatus.NONFINITE) | (first & ~usable),
         )
         return y_out, new_state, new_state.ok
 
@@ -176,11 +201,13 @@ class _Shooting(optx.AbstractRootFinder):
 
 class Newton(_Shooting):
     """Newton's method with the exact Jacobian of the residual by forward-mode autodiff
-    through the diffrax solve, globalised by backtracking on the residual norm."""
+    through the diffrax solve, globalised by backtracking on the residual norm.
 
-    def _start(self, fn, s, args):
-        f, ok, jac = value_and_jacobian(fn, s, args)
-        return f, ok, jac, 1 + s.shape[0]
+    Its first step evaluates the starting point, so `optx.root_find(..., max_steps=k)` takes
+    k - 1 Newton steps (`plan` counts only those as iterations).
+    """
+
+    _lazy_start = True
 
     def _trial(self, fn, s_new, args, state, step):
         f, ok, jac = value_and_jacobian(fn, s_new, args)
@@ -188,11 +215,10 @@ class Newton(_Shooting):
 
 
 class FDNewton(_Shooting):
-    """Paper Alg. 1: a forward-difference Jacobian at every iteration (eqs. 22-28)."""
+    """Paper Alg. 1: a forward-difference Jacobian at every iteration (eqs. 22-28). Like
+    `Newton`, its first step evaluates the starting point."""
 
-    def _start(self, fn, s, args):
-        f, ok, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
-        return f, ok, jac, 1 + s.shape[0]
+    _lazy_start = True
 
     def _trial(self, fn, s_new, args, state, step):
         f, ok, jac = value_and_fd_jacobian(fn, s_new, args, self.fd_step)

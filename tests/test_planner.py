@@ -77,13 +77,11 @@ def compose(start, local):
     return np.r_[start[:2] + np.asarray(rotation(start[2])) @ local[:2], start[2] + local[2]]
 
 
-# Goals as seen from the start: 0.05-3 m away in any direction, turned by -3..3 rad, at
-# nanometre / nanoradian resolution (hypothesis likes rotations like 1e-88 rad, whose squared
-# spin underflows inside the friction smoothing's tangent; see the report to the lead).
+# Goals as seen from the start: 0.05-3 m away in any direction, turned by -3..3 rad.
 local_goals = st.tuples(st.floats(0.05, 3.0), st.floats(-np.pi, np.pi), st.floats(-3.0, 3.0)).map(
-    lambda t: np.round([t[0] * np.cos(t[1]), t[0] * np.sin(t[1]), t[2]], 9)
+    lambda t: np.array([t[0] * np.cos(t[1]), t[0] * np.sin(t[1]), t[2]])
 )
-starts = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-4, 4)).map(lambda t: np.round(t, 9))
+starts = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-4, 4)).map(np.array)
 
 
 @settings(max_examples=3, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))

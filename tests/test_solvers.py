@@ -124,7 +124,10 @@ def test_no_root_stalls_with_a_failure_result():
 
 
 def test_iteration_cap_gives_optimistix_max_steps():
-    _, result, state = _solve_toy("arctan", "newton", (3.0,), max_steps=1)
+    """Newton's first step evaluates the start, so max_steps=2 leaves one Newton step."""
+    _, result, state = _solve_toy("arctan", "newton", (3.0,), max_steps=2)
+    assert int(state.count) == 1 and result == optx.RESULTS.nonlinear_max_steps_reached
+    _, result, state = _solve_toy("arctan", "broyden", (3.0,), max_steps=1)
     assert int(state.count) == 1 and result == optx.RESULTS.nonlinear_max_steps_reached
 
 
@@ -180,7 +183,10 @@ def answers(triangle):
         out["optx.Newton"] = _root_find(
             sj.EventResidual(), optx.Newton(rtol=1e-8, atol=1.0), _start("event"), args
         )
-        out["tpbv_far"] = _root_find(RESIDUALS["tpbv"], SOLVERS["newton"], _start("tpbv", 3.0 * T0), args)
+        # Newton/tpbv also from T_f three times too long: one vmapped solve for both starts.
+        both = jax.vmap(lambda y: _root_find(RESIDUALS["tpbv"], SOLVERS["newton"], y, args))
+        pair = both(jnp.stack([_start("tpbv"), _start("tpbv", 3.0 * T0)]))
+        out["newton/tpbv"], out["tpbv_far"] = (jax.tree.map(lambda x, i=i: x[i], pair) for i in (0, 1))
         return out
 
     return jax.jit(solve_all, compiler_options=FAST)()
