@@ -1,5 +1,4 @@
-"""Files at the edge of the package: body files (TOML), goal lists (CSV/.npy), and a
-resumable, crash-safe writer for batch results.
+"""Files at the edge of the package: body files (TOML) and goal lists (CSV/.npy).
 
 Body file (TOML), one of two shapes:
 
@@ -10,43 +9,40 @@ Body file (TOML), one of two shapes:
 
 or, for piecewise-constant density, `[[regions]]` tables each with `vertices` and
 `density` instead of the top-level pair. An optional `[friction]` table picks the model:
-`model = "gauss"` (keys `order`, `subdivisions`, `smoothing`) or `model = "exact"` (keys
-`switch`, `fallback_order`). Unknown keys are errors.
+`model = "centred"` (the default: `slidejax.CentredRule`, keys are its arguments, e.g.
+`along`, `radial`), `model = "gauss"` (keys `order`, `subdivisions`, `smoothing`) or
+`model = "exact"` (keys `switch`, `fallback_order`). Unknown keys are errors.
 
-Batch results are written chunk by chunk: every finished chunk goes to its own part file
-(tmp file + `os.replace`, so a part file is either complete or absent), and a manifest
-(also replaced atomically) records the inputs' fingerprint and the finished ranges. A run
-killed at any moment resumes from what is on disk; the final file is assembled in input
-order and moved into place atomically.
+The resumable writer of batch results lives in `_writer.py`.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
-import os
-import shutil
+import importlib.resources
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from . import _friction
 from ._body import Body
-from ._friction import EdgeIntegrals, GaussQuadrature
-from ._status import PlanStatus
+from ._writer import ResultWriter as ResultWriter  # noqa: F401  (public name, re-exported by the package)
 
 _TOP_KEYS = ("name", "vertices", "density", "regions", "mu", "g", "friction")
 _REGION_KEYS = ("vertices", "density")
-_FRICTION_KEYS = {
-    "gauss": ("model", "order", "subdivisions", "smoothing"),
-    "exact": ("model", "switch", "fallback_order"),
+# model name -> (class name in slidejax._friction, allowed keys; None: the class's own arguments)
+_FRICTION_MODELS = {
+    "centred": ("CentredRule", None),
+    "gauss": ("GaussQuadrature", ("model", "order", "subdivisions", "smoothing")),
+    "exact": ("EdgeIntegrals", ("model", "switch", "fallback_order")),
 }
 _INT_KEYS = ("order", "subdivisions", "fallback_order")
 
 GOAL_COLUMNS = ("X", "Y", "theta")
 START_COLUMNS = ("X0", "Y0", "theta0")
-RESULT_COLUMNS = "X,Y,theta,vx,vy,w,stop_time,converged,iterations,ode_solves,residual,status".split(",")
+EXAMPLE_BODIES = ("triangle", "rectangle", "pentagon", "uneven_rectangle")
+EXAMPLE_GOALS = "goals.csv"
 
 
 def _check_keys(table: dict, allowed, where: str):
@@ -73,13 +69,36 @@ def _vertices(value, where: str):
 
 def _friction_model(table):
     if not isinstance(table, dict):
-        raise ValueError('friction must be a table, e.g. [friction] with model = "gauss"')
-    model = table.get("model")
-    if model not in _FRICTION_KEYS:
-        raise ValueError(f'friction.model must be "gauss" or "exact", got {model!r}')
-    _check_keys(table, _FRICTION_KEYS[model], f"[friction] (model = {model!r})")
-    opts = {k: _number(v, f"friction.{k}", k in _INT_KEYS) for k, v in table.items() if k != "model"}
-    return GaussQuadrature(**opts) if model == "gauss" else EdgeIntegrals(**opts)
+        raise ValueError('friction must be a table, e.g. [friction] with model = "centred"')
+    model = table.get("model", "centred")
+    if model not in _FRICTION_MODELS:
+        names = ", ".join(f'"{m}"' for m in _FRICTION_MODELS)
+        raise ValueError(f"friction.model must be one of {names}, got {model!r}")
+    class_name, allowed = _FRICTION_MODELS[model]
+    cls = getattr(_friction, class_name, None)
+    if cls is None:
+        raise ValueError(f'friction.model = "{model}" needs slidejax.{class_name}, missing in this version')
+    if allowed is not None:
+        _check_keys(table, allowed, f"[friction] (model = {model!r})")
+    opts = {
+        # A class's own arguments keep TOML's int/float distinction (orders are ints).
+        k: _number(v, f"friction.{k}", k in _INT_KEYS or (allowed is None and isinstance(v, int)))
+        for k, v in table.items()
+        if k != "model"
+    }
+    try:
+        return cls(**opts)
+    except TypeError as e:
+        # A key the class does not take: say which, and which ones it does take.
+        raise ValueError(
+            f"[friction] (model = {model!r}): {' '.join(str(e).split())}; its keys are the "
+            f"arguments of slidejax.{class_name} (see help(slidejax.{class_name}))"
+        ) from None
+
+
+def _default_friction():
+    """The TOML default, `model = "centred"`; the library's own default where CentredRule is absent."""
+    return _friction.CentredRule() if hasattr(_friction, "CentredRule") else None
 
 
 def body_from_dict(data: dict) -> Body:
@@ -89,7 +108,7 @@ def body_from_dict(data: dict) -> Body:
         raise ValueError("missing key 'mu' (the friction coefficient, e.g. mu = 0.5)")
     mu = _number(data["mu"], "mu")
     g = _number(data.get("g", 9.81), "g")
-    friction = _friction_model(data["friction"]) if "friction" in data else None
+    friction = _friction_model(data["friction"]) if "friction" in data else _default_friction()
     if ("vertices" in data) == ("regions" in data):
         raise ValueError("give either top-level 'vertices' (with 'density') or [[regions]] tables, not both")
     if "vertices" in data:
@@ -111,9 +130,40 @@ def body_from_dict(data: dict) -> Body:
     return Body.regions(pieces, mu, g, friction)
 
 
+def example_path(name: str) -> Path:
+    """The packaged file of a built-in example: a body name (`EXAMPLE_BODIES`) or `EXAMPLE_GOALS`."""
+    filename = name if name == EXAMPLE_GOALS else f"{name}.toml"
+    return Path(str(importlib.resources.files("slidejax") / "examples" / filename))
+
+
+def examples() -> dict:
+    """Built-in examples: name -> packaged file (the four bodies of the paper, then the goals file)."""
+    found = {name: example_path(name) for name in EXAMPLE_BODIES}
+    found["goals"] = example_path(EXAMPLE_GOALS)
+    return found
+
+
+def resolve_body(spec) -> Path:
+    """A body file path, or the packaged file of a built-in example named `spec`.
+
+    An existing path wins over an example of the same name. Raises ValueError listing the
+    example names when `spec` is neither.
+    """
+    path = Path(spec)
+    if path.exists() or str(spec) not in EXAMPLE_BODIES:
+        if not path.exists():
+            raise ValueError(
+                f"{spec}: no such file, and not a built-in example; examples: "
+                f"{', '.join(EXAMPLE_BODIES)} (see slidejax examples)"
+            )
+        return path
+    return example_path(str(spec))
+
+
 def load_body(path) -> Body:
-    """Read a TOML body file. Raises ValueError (message starts with the path) if malformed."""
-    path = Path(path)
+    """Read a TOML body file (or a built-in example by name, see `resolve_body`). Raises
+    ValueError (message starts with the path) if malformed."""
+    path = resolve_body(path)
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
@@ -188,182 +238,3 @@ def _read_goal_csv(path: Path):
     goals = table[:, [names.index(n) for n in GOAL_COLUMNS]]
     starts = table[:, [names.index(n) for n in START_COLUMNS]] if has_start else None
     return goals, starts
-
-
-def result_rows(goals, plan):
-    """CSV rows (lists of strings) for goals (n, 3) and a batched `Plan` with leading axis n.
-
-    Floats are written with `repr`, which round-trips exactly; `status` is the `PlanStatus`
-    member name (CONVERGED, MAX_ITERATIONS, ...); `converged` is true/false.
-    """
-    v = np.asarray(plan.velocity)
-    cols = [np.asarray(getattr(plan, k)) for k in ("stop_time", "converged", "iterations", "ode_solves")]
-    residual, status = np.asarray(plan.residual), np.asarray(plan.status)
-    rows = []
-    for i in range(len(goals)):
-        rows.append(
-            [repr(float(x)) for x in goals[i]]
-            + [repr(float(x)) for x in v[i]]
-            + [repr(float(cols[0][i])), "true" if cols[1][i] else "false", str(int(cols[2][i]))]
-            + [str(int(cols[3][i])), repr(float(residual[i])), PlanStatus(int(status[i])).name]
-        )
-    return rows
-
-
-def _atomic_write_text(path: Path, text: str):
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _csv_text(rows, header=True) -> str:
-    lines = [",".join(RESULT_COLUMNS)] if header else []
-    return "\n".join(lines + [",".join(r) for r in rows]) + "\n"
-
-
-def fingerprint(*parts) -> str:
-    """A hash of everything that determines the results (goals, starts, body file, options)."""
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(np.ascontiguousarray(p).tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
-        h.update(b"\0")
-    return h.hexdigest()
-
-
-class ResultWriter:
-    """Crash-safe, resumable writer of batch results to `out` (CSV, `RESULT_COLUMNS`).
-
-    Finished rows go to `<out>.parts/part_<start>_<stop>.csv` (0-based goal indices, stop
-    exclusive), each written to a tmp file and moved into place with `os.replace`, so a part
-    file is complete or absent even after `kill -9`. `manifest.json` beside them holds the
-    inputs' `fingerprint`, the number of goals and the finished ranges. `finish()` writes
-    `out` in input order (atomically) and removes the parts folder.
-
-    **Arguments:**
-    - `out`: final CSV path.
-    - `n_goals`: number of goals in the whole run.
-    - `fingerprint`: a string identifying the inputs (`fingerprint(...)`); a resume with
-      other inputs is refused.
-    - `resume`: continue from an existing parts folder. Without it, an existing parts folder
-      is an error (so an interrupted run's results are never overwritten by accident).
-    """
-
-    def __init__(self, out, n_goals: int, fingerprint: str, resume: bool = False):
-        self.out = Path(out)
-        self.parts = self.out.with_name(self.out.name + ".parts")
-        self.n_goals = int(n_goals)
-        self.fingerprint = fingerprint
-        self.done: list[tuple[int, int]] = []
-        self.resumed = False
-        if not self.out.parent.is_dir():
-            raise ValueError(f"{self.out}: the folder {self.out.parent} does not exist")
-        if self.parts.exists():
-            if not resume:
-                raise ValueError(
-                    f"{self.parts} holds results of an interrupted run; pass --resume to continue it "
-                    "or delete that folder to start over"
-                )
-            self._load()
-            self.resumed = True
-        else:
-            self._create()
-
-    @property
-    def manifest(self) -> Path:
-        return self.parts / "manifest.json"
-
-    def _manifest_text(self) -> str:
-        return json.dumps(
-            {"version": 1, "fingerprint": self.fingerprint, "n_goals": self.n_goals, "done": self.done},
-            indent=1,
-        )
-
-    def _create(self):
-        # Build the folder with its manifest under a tmp name, then rename: the parts folder
-        # never exists without a manifest.
-        tmp = self.parts.with_name(f".{self.parts.name}.{os.getpid()}.tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        _atomic_write_text(tmp / "manifest.json", self._manifest_text())
-        os.replace(tmp, self.parts)
-
-    def _load(self):
-        try:
-            info = json.loads(self.manifest.read_text())
-        except (OSError, ValueError) as e:
-            raise ValueError(
-                f"{self.manifest}: unreadable ({e}); delete {self.parts} to start over"
-            ) from None
-        if info.get("fingerprint") != self.fingerprint or info.get("n_goals") != self.n_goals:
-            raise ValueError(
-                f"{self.parts} was made with other inputs (goals, body or options); "
-                "rerun with the same inputs, or delete that folder to start over"
-            )
-        found = set(tuple(r) for r in info.get("done", []))
-        # A part file can land just before the manifest that lists it: count it as done.
-        for p in self.parts.glob("part_*_*.csv"):
-            start, stop = (int(s) for s in p.stem.split("_")[1:])
-            if sum(1 for _ in open(p)) == stop - start:
-                found.add((start, stop))
-        self.done = sorted(r for r in found if (self.parts / self._part_name(*r)).is_file())
-
-    @staticmethod
-    def _part_name(start: int, stop: int) -> str:
-        return f"part_{start:09d}_{stop:09d}.csv"
-
-    @property
-    def n_done(self) -> int:
-        return sum(stop - start for start, stop in self.done)
-
-    def missing(self) -> list[tuple[int, int]]:
-        """Ranges [start, stop) of goals not yet written, in order."""
-        gaps, pos = [], 0
-        for start, stop in self.done:
-            if start > pos:
-                gaps.append((pos, start))
-            pos = max(pos, stop)
-        if pos < self.n_goals:
-            gaps.append((pos, self.n_goals))
-        return gaps
-
-    def write(self, start: int, rows):
-        """Save the rows for goals start, start + 1, ... (one part file, then the manifest)."""
-        stop = start + len(rows)
-        if start < 0 or stop > self.n_goals or any(a < stop and start < b for a, b in self.done):
-            raise ValueError(f"rows {start}..{stop} overlap finished rows or fall outside 0..{self.n_goals}")
-        _atomic_write_text(self.parts / self._part_name(start, stop), _csv_text(rows, header=False))
-        self.done = sorted(self.done + [(start, stop)])
-        _atomic_write_text(self.manifest, self._manifest_text())
-
-    def finish(self) -> Path:
-        """Assemble `out` in input order, atomically, and remove the parts folder."""
-        if self.missing():
-            raise ValueError(f"cannot finish: goals {self.missing()} have no results yet")
-        text = [",".join(RESULT_COLUMNS) + "\n"]
-        for start, stop in self.done:
-            text.append((self.parts / self._part_name(start, stop)).read_text())
-        _atomic_write_text(self.out, "".join(text))
-        shutil.rmtree(self.parts)
-        return self.out
-
-
-def read_results(path):
-    """Read a results CSV back as a dict of column name -> numpy array (status as names)."""
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-    out = {}
-    for name in RESULT_COLUMNS:
-        vals = [r[name] for r in rows]
-        if name == "status":
-            out[name] = np.array(vals)
-        elif name == "converged":
-            out[name] = np.array([v == "true" for v in vals])
-        elif name in ("iterations", "ode_solves"):
-            out[name] = np.array([int(v) for v in vals])
-        else:
-            out[name] = np.array([float(v) for v in vals])
-    return out

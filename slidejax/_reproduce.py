@@ -5,12 +5,13 @@ from the paper's initial guesses (the triangle's is not given: the automatic gue
 simulates the paper's own answers to see where they land. `markdown` turns the result into
 the table that `slidejax reproduce` prints and saves; `save_figures` redraws Figs. 2-5.
 
-Compilation dominates the run time, so everything goes through three compiled functions
-that the command line (`slidejax plan`, `simulate`) shares: `plan_shared` (one planner per
-method and formulation, for given and automatic guesses alike), `_auto_guess` and
-`slides`. Bodies are padded to a common node count with massless nodes (`bucket`), which
-add exactly zero friction, so those functions compile once for all four bodies, both values
-of g and any other body file of up to `NODE_BUCKET` nodes.
+Compilation dominates the run time, so everything goes through compiled functions that the
+command line (`slidejax plan`, `simulate`) shares: `plan_shared` (one planner per method
+and formulation, for given and automatic guesses alike) and `simulate_shared`, whose
+executables the CLI keeps on disk (`_aot`), and `slides` for pictures. Bodies are padded to
+a common shape (`bucket`) in a way that adds exactly zero friction, so those functions
+compile once for all four bodies, both values of g and any other body file of up to that
+size.
 """
 
 from __future__ import annotations
@@ -24,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import SolverSettings, simulate, time_bound
+from . import _shared
+from ._dynamics import simulate, time_bound
 from ._friction import GaussQuadrature
 from ._io import load_body
-from ._planner import initial_guess, plan
-from ._residuals import to_start_frame, velocity_to_world
+from ._residuals import velocity_to_world
 from ._status import PlanStatus
 
 # (method, formulation); the last is the paper's own algorithm (Alg. 2 on eqs. 13-18).
@@ -128,26 +129,22 @@ def bucket(body):
     return pad_nodes(body, -(-n // NODE_BUCKET) * NODE_BUCKET)
 
 
-@eqx.filter_jit
-def _auto_guess(body, goal_local):
-    v, _, rounds = initial_guess(body, goal_local, SolverSettings())
-    return v, rounds
-
-
 def plan_shared(body, goal, start=(0.0, 0.0, 0.0), method="newton", formulation="event", guess=None, **kw):
-    """`plan` with the guess always passed in (the automatic one computed first when
-    `guess` is None), so one compiled planner serves given and automatic guesses.
+    """`plan` through one compiled planner per body shape, method and formulation, for given
+    and automatic guesses alike (`_shared`; the CLI keeps it on disk).
 
-    **Returns:** (Plan, initial-value problems spent on the automatic guess, which
-    `Plan.ode_solves` does not count here).
+    **Returns:** a `PlanResult` (a `Plan`'s fields as numpy arrays); its `ode_solves`
+    include the automatic guess's simulations.
     """
-    goal, start = jnp.asarray(goal, dtype=float), jnp.asarray(start, dtype=float)
-    if guess is None:
-        v_local, rounds = _auto_guess(body, to_start_frame(goal, start))
-        guess, extra = velocity_to_world(v_local, start), int(rounds)
-    else:
-        guess, extra = jnp.asarray(guess, dtype=float), 0
-    return plan(body, goal, start, method, formulation, guess, **kw), extra
+    max_iterations = kw.pop("max_iterations", 40)
+    if kw:
+        raise ValueError(f"plan_shared takes only max_iterations besides the plan's inputs, got {sorted(kw)}")
+    return _shared.plan_shared(_shared.prepare(body), goal, start, guess, method, formulation, max_iterations)
+
+
+def simulate_shared(body, velocity, start=(0.0, 0.0, 0.0)):
+    """`simulate` to the stop (no samples) through one compiled function per body shape."""
+    return _shared.simulate_shared(_shared.prepare(body), velocity, start)
 
 
 @eqx.filter_jit
@@ -201,7 +198,7 @@ def run_examples(solvers=SOLVERS, gravities=GRAVITIES, examples=EXAMPLES, max_it
         for g in gravities:
             body = pad_nodes(bodies[ex.name].replace(g=g), n)
             for method, formulation in solvers:
-                p, guess_solves = plan_shared(
+                p = plan_shared(
                     body,
                     ex.goal,
                     (0.0, 0.0, 0.0),
@@ -210,14 +207,13 @@ def run_examples(solvers=SOLVERS, gravities=GRAVITIES, examples=EXAMPLES, max_it
                     ex.guess,
                     max_iterations=max_iterations,
                 )
-                rows.append(_row(ex, method, formulation, g, p, guess_solves))
-            ends, _ = slides(body, [ex.paper])
-            pose = np.asarray(ends.final_pose[0])
+                rows.append(_row(ex, method, formulation, g, p))
+            pose = np.asarray(simulate_shared(body, ex.paper).final_pose)
             landings.append(Landing(ex.name, g, np.asarray(ex.paper), pose, pose - np.asarray(ex.goal)))
     return Reproduction(rows, landings, bodies)
 
 
-def _row(ex, method, formulation, g, p, guess_solves) -> Row:
+def _row(ex, method, formulation, g, p) -> Row:
     v = np.asarray(p.velocity)
     return Row(
         example=ex.name,
@@ -227,12 +223,17 @@ def _row(ex, method, formulation, g, p, guess_solves) -> Row:
         velocity=v,
         converged=bool(p.converged),
         iterations=int(p.iterations),
-        ode_solves=int(p.ode_solves) + guess_solves,
+        ode_solves=int(p.ode_solves),
         residual=float(p.residual),
         status=PlanStatus(int(p.status)).name,
         rel_diff=_rel_diff(v, ex.paper),
         plan=p,
     )
+
+
+def friction_name(body) -> str:
+    """The friction strategy of `body` as code, e.g. `CentredRule()` or `GaussQuadrature(order=2)`."""
+    return repr(body.friction)
 
 
 def _fmt(v, digits=4):
@@ -258,6 +259,7 @@ def markdown(result: Reproduction, examples=EXAMPLES) -> str:
         iters = "not stated" if ex.paper_iterations is None else f"{ex.paper_iterations} iterations"
         out += ["", f"## {ex.name} ({ex.figure})", ""]
         out.append(f"Goal {_fmt(ex.goal, 2)}, guess {guess}; paper: {_fmt(ex.paper)} ({iters}).")
+        out.append(f"Friction rule: `{friction_name(result.bodies[ex.name])}`.")
         head = "| solver | g | ours (vx, vy, w) | rel. diff | iterations | IVPs | landing error | status |"
         out += ["", head]
         out.append("|---|---|---|---|---|---|---|---|")

@@ -1,13 +1,15 @@
 """The `slidejax` command: reproduce the paper, plan, simulate, and plan batches from files.
 
     slidejax reproduce --out out/reproduce
-    slidejax plan --body body.toml --goal 1.5 2 1 --plot plan.png
+    slidejax plan --body triangle --goal 1.5 2 1 --plot plan.png
     slidejax simulate --body body.toml --velocity 3 4 1.7 --animate slide.gif
     slidejax batch --body body.toml --goals goals.csv --out plans.csv --resume
+    slidejax batch ... --shard 0/3 --out part0.csv; slidejax merge --out plans.csv part*.csv
+    slidejax examples
 
 Malformed input (body file, goal file, arguments) ends with one line on stderr and exit
-code 2. Compiled code is cached on disk (see `configure_cache`), so a second run of the
-same command skips most of the compilation.
+code 2. Compiled code is kept on disk (see `configure_cache`): a second `plan` or
+`simulate` loads the compiled executable instead of tracing it again.
 """
 
 from __future__ import annotations
@@ -19,24 +21,32 @@ from pathlib import Path
 
 import numpy as np
 
+from ._cli_batch import cmd_batch, cmd_merge
+from ._cli_single import InputError as InputError  # noqa: F401  (raised by the commands)
+from ._cli_single import cmd_examples, cmd_plan, cmd_reproduce, cmd_simulate
+
 DEFAULT_CACHE = Path("~/.cache/slidejax/jax")
 METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton")
 FORMULATION_CHOICES = ("event", "tpbv")
+AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_aot`)
 
 
-class InputError(ValueError):
-    """Bad input found by the command line itself (shown without a traceback, exit 2)."""
-
-
-def configure_cache() -> str | None:
-    """Turn on JAX's persistent compilation cache for this process; return its folder.
+def configure_cache(command: str = "batch") -> str | None:
+    """Keep compiled code on disk for this process; return the folder.
 
     The folder is `$SLIDEJAX_CACHE_DIR`, else ~/.cache/slidejax/jax; `SLIDEJAX_NO_CACHE=1`
-    turns it off. Equinox's runtime checks (`eqx.error_if`) compile to host callbacks, and
-    XLA executables holding callbacks are never written to the cache, so unless the user
-    chose `EQX_ON_ERROR` themselves it is set to "nan": a failed check then yields NaN, which
-    the planner already reports per goal as a NONFINITE status.
+    turns it off. `plan` and `simulate` keep whole compiled executables in its `aot`
+    subfolder (`_aot`), which skips tracing as well as compiling; the other commands use
+    JAX's persistent compilation cache there. The two do not mix in one process: an
+    executable that the persistent cache handed back serialises incompletely.
+
+    Equinox's runtime checks (`eqx.error_if`) compile to host callbacks, which neither
+    cache can keep, so unless the user chose `EQX_ON_ERROR` themselves it is set to "nan":
+    a failed check then yields NaN, which the planner reports per goal as NONFINITE.
     """
+    from . import _aot
+
+    _aot.use_folder(None)
     if os.environ.get("SLIDEJAX_NO_CACHE", "") not in ("", "0"):
         return None
     import jax
@@ -46,6 +56,16 @@ def configure_cache() -> str | None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None  # a read-only home only costs the cache, never the run
+    if "EQX_ON_ERROR" not in os.environ:
+        # equinox reads the variable when imported, and looks the value up again in
+        # `_errors` each time it traces a check.
+        import equinox._errors
+
+        os.environ["EQX_ON_ERROR"] = "nan"
+        equinox._errors.EQX_ON_ERROR = "nan"
+    if command in AOT_COMMANDS:
+        _aot.use_folder(folder / "aot")
+        return str(folder)
     settings = {
         "jax_compilation_cache_dir": str(folder),
         "jax_persistent_cache_min_compile_time_secs": 0.0,
@@ -54,13 +74,6 @@ def configure_cache() -> str | None:
     for name, value in settings.items():
         jax.config.update(name, value)
         os.environ[name.upper()] = str(value)  # for worker processes (`batch --workers`)
-    if "EQX_ON_ERROR" not in os.environ:
-        # equinox reads the variable when imported (slidejax imports it first), and looks
-        # the value up again in `_errors` each time it traces a check.
-        import equinox._errors
-
-        os.environ["EQX_ON_ERROR"] = "nan"
-        equinox._errors.EQX_ON_ERROR = "nan"
     return str(folder)
 
 
@@ -99,16 +112,25 @@ def _parser() -> argparse.ArgumentParser:
         "9.81, print the comparison with the paper, and with --out save it as "
         "reproduce.md plus one figure per example (cf. the paper's Figs. 2-5).",
     )
-    p.add_argument("--out", type=Path, metavar="DIR", help="folder for reproduce.md and the figures")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/reproduce"),
+        metavar="DIR",
+        help="folder for reproduce.md and the figures (default out/reproduce; figures need matplotlib)",
+    )
     p.add_argument("--quick", action="store_true", help="Newton only (one solver instead of four)")
 
-    body_help = "body file (TOML): vertices/density or [[regions]], mu, g, optional [friction]"
+    body_help = (
+        "body file (TOML: vertices/density or [[regions]], mu, g, optional [friction]) or the name "
+        "of a built-in example: triangle, rectangle, pentagon, uneven_rectangle (see slidejax examples)"
+    )
     p = sub.add_parser(
         "plan",
         help="plan the velocity for one goal",
         description="Plan the initial velocity that brings the body to rest at the goal.",
     )
-    p.add_argument("--body", type=Path, required=True, help=body_help)
+    p.add_argument("--body", required=True, metavar="BODY", help=body_help)
     p.add_argument("--goal", nargs=3, type=float, required=True, metavar=("X", "Y", "THETA"))
     p.add_argument("--start", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"))
     p.add_argument(
@@ -126,7 +148,7 @@ def _parser() -> argparse.ArgumentParser:
         help="slide the body from an initial velocity until it stops",
         description="Simulate the slide until the body stops; print where.",
     )
-    p.add_argument("--body", type=Path, required=True, help=body_help)
+    p.add_argument("--body", required=True, metavar="BODY", help=body_help)
     p.add_argument("--velocity", nargs=3, type=float, required=True, metavar=("VX", "VY", "W"))
     p.add_argument("--start", nargs=3, type=float, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"))
     p.add_argument("--plot", type=Path, metavar="PNG", help="save a picture of the slide")
@@ -142,7 +164,7 @@ def _parser() -> argparse.ArgumentParser:
         "converged (true/false), iterations, ode_solves, residual (max |final pose - goal|), status "
         "(CONVERGED, MAX_ITERATIONS, SIMULATION_FAILED, NONFINITE, SINGULAR or NOT_LANDED).",
     )
-    p.add_argument("--body", type=Path, required=True, help=body_help)
+    p.add_argument("--body", required=True, metavar="BODY", help=body_help)
     p.add_argument("--goals", type=Path, required=True, help="CSV (header X,Y,theta) or .npy (N, 3)")
     p.add_argument("--out", type=Path, required=True, help="output CSV, one row per goal in input order")
     _add_solver_options(p)
@@ -151,165 +173,53 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=1, metavar="N", help="CPU processes planning side by side")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same command")
+    p.add_argument(
+        "--shard",
+        metavar="K/P",
+        help="plan only rows K, K+P, K+2P, ... of the goal file (K from 0; one task of a job array), "
+        "into a shard CSV for slidejax merge",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser(
+        "merge",
+        help="assemble the shard CSVs of batch --shard into one CSV",
+        description="Put the outputs of slidejax batch --shard K/P (K = 0..P-1) together in input "
+        "order, checking that every shard is there once and complete.",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output CSV, one row per goal in input order")
+    p.add_argument("shards", nargs="+", type=Path, metavar="SHARD_CSV", help="the shards' CSV files")
+
+    sub.add_parser(
+        "examples",
+        help="list the built-in example bodies and goals file",
+        description="Print the names of the built-in examples (usable as --body NAME) and their files.",
+    )
     return top
 
 
-def _cmd_reproduce(args):
-    from . import _reproduce as rep
-
-    result = rep.run_examples(rep.QUICK_SOLVERS if args.quick else rep.SOLVERS)
-    text = rep.markdown(result)
-    print(text, end="")
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "reproduce.md").write_text(text)
-        figures = rep.save_figures(result, args.out)
-        print(f"\nwrote {args.out / 'reproduce.md'} and {len(figures)} figures in {args.out}")
-    return 0
-
-
-def _check_finite(args, *names):
-    for name in names:
-        value = getattr(args, name)
-        if value is not None and not np.all(np.isfinite(value)):
-            raise InputError(f"--{name} must be finite numbers, got {' '.join(map(str, value))}")
-
-
-# `plan` and `simulate` go through the shape-bucketed entry points of `_reproduce`: every
-# body file of up to NODE_BUCKET nodes then reuses one compiled planner and simulator, in
-# this process and (through the persistent cache) across runs.
-
-
-def _cmd_plan(args):
-    from . import _reproduce as rep
-    from ._io import load_body
-
-    _check_finite(args, "goal", "start", "guess")
-    body = load_body(args.body)
-    options = dict(method=args.method, formulation=args.formulation, max_iterations=args.max_iterations)
-    p, guess_solves = rep.plan_shared(rep.bucket(body), args.goal, args.start, guess=args.guess, **options)
-    v = np.asarray(p.velocity)
-    print(f"velocity    {v[0]:.10g} {v[1]:.10g} {v[2]:.10g}   (vx m/s, vy m/s, w rad/s)")
-    print(f"converged   {bool(p.converged)}")
-    print(f"iterations  {int(p.iterations)}")
-    print(f"ode_solves  {int(p.ode_solves) + guess_solves}")
-    print(f"residual    {float(p.residual):.3e}   (max |final pose - goal|, m and rad)")
-    print(f"stop_time   {float(p.stop_time):.6g} s")
-    print(f"message     {p.message}")
-    if args.plot is not None:
-        from . import plot
-
-        _, samples = rep.slides(rep.bucket(body), [v], args.start)
-        plot.save_plan(body, p, rep.row_of(samples, 0), args.plot, goal=args.goal)
-        print(f"wrote {args.plot}")
-    return 0 if bool(p.converged) else 1
-
-
-def _cmd_simulate(args):
-    from . import _reproduce as rep
-    from ._io import load_body
-
-    _check_finite(args, "velocity", "start")
-    body = load_body(args.body)
-    ends, samples = rep.slides(rep.bucket(body), [args.velocity], args.start)
-    traj = rep.row_of(ends, 0)
-    pose = np.asarray(traj.final_pose)
-    print(f"final_pose  {pose[0]:.10g} {pose[1]:.10g} {pose[2]:.10g}   (X m, Y m, theta rad)")
-    print(f"stop_time   {float(traj.stop_time):.6g} s")
-    print(f"steps       {int(traj.steps)}")
-    print(f"message     {traj.message}")
-    for path, kind in ((args.plot, "save_simulation"), (args.animate, "save_animation")):
-        if path is not None:
-            from . import plot
-
-            getattr(plot, kind)(body, rep.row_of(samples, 0), path)
-            print(f"wrote {path}")
-    return 0 if bool(traj.stopped) else 1
-
-
-def _cmd_batch(args):
-    import slidejax as sj
-
-    from ._io import ResultWriter, fingerprint, load_body, read_goals, read_results, result_rows
-
-    for name in ("chunk_size", "workers"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    body = load_body(args.body)
-    goals, starts = read_goals(args.goals)
-    options = (args.method, args.formulation, args.max_iterations)
-    key = fingerprint(goals, starts, args.body.read_bytes(), *options)
-    writer = ResultWriter(args.out, len(goals), key, resume=args.resume)
-    if writer.resumed:
-        print(f"resuming: {writer.n_done} of {len(goals)} goals already done", file=sys.stderr)
-    bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
-
-        # rate_noinv: always goals/s (tqdm would switch to s/goal below 1 goal/s).
-        fmt = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_noinv_fmt}]"
-        bar = tqdm(
-            total=len(goals),
-            initial=writer.n_done,
-            unit="goal",
-            desc="planning",
-            file=sys.stderr,
-            bar_format=fmt,
-        )
-    try:
-        for a, b in writer.missing():
-
-            def save(start, chunk, offset=a):
-                n = len(np.asarray(chunk.velocity))
-                lo = offset + start
-                writer.write(lo, result_rows(goals[lo : lo + n], chunk))
-                if bar is not None:
-                    bar.update(n)
-
-            sj.plan_batch(
-                body,
-                goals[a:b],
-                None if starts is None else starts[a:b],
-                args.method,
-                args.formulation,
-                chunk_size=args.chunk_size,
-                workers=args.workers,
-                max_iterations=args.max_iterations,
-                on_chunk=save,
-            )
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        print(
-            f"interrupted: {writer.n_done} of {len(goals)} goals saved in {writer.parts}; "
-            "run the same command with --resume to continue",
-            file=sys.stderr,
-        )
-        return 130
-    if bar is not None:
-        bar.close()
-    out = writer.finish()
-    names, counts = np.unique(read_results(out)["status"], return_counts=True)
-    summary = ", ".join(f"{c} {n}" for n, c in zip(names, counts))
-    print(f"wrote {len(goals)} plans to {out} ({summary})")
-    return 0
-
-
-COMMANDS = {"reproduce": _cmd_reproduce, "plan": _cmd_plan, "simulate": _cmd_simulate, "batch": _cmd_batch}
+COMMANDS = {
+    "reproduce": cmd_reproduce,
+    "plan": cmd_plan,
+    "simulate": cmd_simulate,
+    "batch": cmd_batch,
+    "merge": cmd_merge,
+    "examples": cmd_examples,
+}
 
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 not converged/stopped, 2 bad input)."""
     args = _parser().parse_args(argv)
-    configure_cache()
+    configure_cache(args.command)
     try:
         return COMMANDS[args.command](args)
     except ModuleNotFoundError as e:
         if e.name not in ("matplotlib", "tqdm", "PIL") or os.environ.get("SLIDEJAX_DEBUG"):
             raise
         extra = "pip install 'slidejax[plot]'" if e.name != "tqdm" else "pip install tqdm"
-        print(f"slidejax {args.command}: error: {e.name} is not installed ({extra})", file=sys.stderr)
+        what = f"{e.msg}, which" if e.msg.startswith("--") else e.name
+        print(f"slidejax {args.command}: error: {what} is not installed ({extra})", file=sys.stderr)
         return 2
     except (ValueError, OSError) as e:
         if os.environ.get("SLIDEJAX_DEBUG"):

@@ -1,0 +1,179 @@
+"""Compiled executables kept on disk, so that a warm `slidejax plan` / `simulate` neither
+traces nor compiles.
+
+JAX's persistent compilation cache skips XLA's compilation but not the tracing in front of
+it, and tracing diffrax + optimistix is most of a CLI run (about 4 s of 6). Here the whole
+function is compiled ahead of time (`jit(...).lower(...).compile()`) and the executable
+itself is serialised (`jax.experimental.serialize_executable`); a later run loads it and
+calls it directly.
+
+The file is keyed by everything that shapes the executable: the function's name and
+settings, the tree structure of its arguments including the body's static fields (friction
+strategy and its parameters), their shapes and dtypes, the versions of slidejax (a hash of
+its source files), jax and jaxlib, and the machine (platform, CPU). A key that does not
+match is never loaded. Executables with host callbacks (`EQX_ON_ERROR=raise`) or unknown
+custom calls are not written: they cannot be loaded in another process.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import platform
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+# Custom calls a fresh process can run once `_prepare_load` has registered them.
+_LOADABLE_CALLS = re.compile(r"lapack_\w+")
+_FOLDER: list = [None]  # where executables are kept; None: in this process only (`use_folder`)
+_MEMO: dict = {}  # key -> executable, for repeated calls in one process
+
+
+def use_folder(folder):
+    """Keep compiled executables in `folder` (None: only in memory). The CLI calls this."""
+    _FOLDER[0] = None if folder is None else Path(folder)
+
+
+def folder():
+    """The folder of `use_folder` (None: executables are kept only in memory)."""
+    return _FOLDER[0]
+
+
+def split(body):
+    """(array leaves as numpy, rebuild(leaves) -> body, identity of the static part).
+
+    The static part (friction strategy, Python scalars) is baked into a compiled function,
+    so its identity goes into the executable's key.
+    """
+    dyn, static = eqx.partition(body, eqx.is_array)
+    leaves, tree = jax.tree.flatten(dyn)
+
+    def rebuild(new_leaves):
+        return eqx.combine(jax.tree.unflatten(tree, new_leaves), static)
+
+    identity = (str(jax.tree.structure(body)), repr(jax.tree.leaves(static)))
+    return [np.asarray(x) for x in leaves], rebuild, identity
+
+
+@functools.cache
+def source_hash() -> str:
+    """A hash of slidejax's source files: any edit of the package makes new keys."""
+    root = Path(__file__).parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
+
+
+@functools.cache
+def _machine() -> str:
+    device = jax.devices()[0]
+    flags = ""
+    if device.platform == "cpu":
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+            flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
+        except OSError:
+            flags = platform.processor()
+    return f"{platform.machine()} {device.platform} {device.client.platform_version} {device.device_kind} {flags}"
+
+
+def key(name: str, args, settings) -> str:
+    """The file key of function `name` for example `args` and hashable `settings`."""
+    import jaxlib
+
+    leaves, tree = jax.tree.flatten(args)
+    shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
+    parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
+    h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
+    return f"{name}-{h.hexdigest()[:40]}"
+
+
+def _prepare_load() -> bool:
+    """Register the LAPACK kernels a loaded executable may call (tracing a linear solve does
+    this as a side effect, which a loaded executable skips). False if this jax has no hook."""
+    try:
+        from jax._src.lax import linalg
+
+        linalg.initialize_lapack()
+        return True
+    except (ImportError, AttributeError):
+        return False
+
+
+def _checked(loaded, path: Path, fresh, name_key: str):
+    """`loaded`, falling back to a fresh compilation (and dropping the file) if its first
+    call fails: a file from elsewhere must never cost the run."""
+
+    def run(*args):
+        if _MEMO.get(name_key) is not run:
+            return _MEMO[name_key](*args)
+        try:
+            return jax.block_until_ready(loaded(*args))
+        except jax.errors.JaxRuntimeError:
+            path.unlink(missing_ok=True)
+            _MEMO[name_key] = fresh()[1]
+            return _MEMO[name_key](*args)
+
+    return run
+
+
+def _serialisable(lowered) -> bool:
+    calls = set(re.findall(r"stablehlo\.custom_call @([\w.]+)", lowered.as_text()))
+    return all(_LOADABLE_CALLS.fullmatch(c) for c in calls)
+
+
+def compiled(name: str, make: Callable, args: tuple, out_keys: tuple, settings=()) -> Callable:
+    """`fn` compiled for `args`, loaded from the folder of `use_folder` when compiled there before.
+
+    **Arguments:**
+    - `name`, `settings`: what the function is and the hashable options baked into it.
+    - `make() -> fn`, called only when `fn` must be compiled; `fn(*args) -> dict`: a
+      function of arrays (lists of arrays allowed) returning a dict with the keys `out_keys`.
+    - `args`: example arguments (numpy arrays), with the shapes and dtypes of later calls.
+
+    **Returns:** a callable taking arguments like `args` and returning the dict.
+    """
+    from jax.experimental import serialize_executable as se
+
+    name_key = key(name, args, settings)
+    if name_key in _MEMO:
+        return _MEMO[name_key]
+    in_tree = jax.tree.structure((args, {}))
+    out_tree = jax.tree.structure({k: 0 for k in out_keys})
+    folder = _FOLDER[0]
+    path = None if folder is None else folder / f"{name_key}.bin"
+
+    def fresh():
+        lowered = jax.jit(make()).lower(*args)
+        return lowered, lowered.compile()
+
+    if path is not None and path.is_file() and _prepare_load():
+        try:
+            loaded = se.deserialize_and_load(path.read_bytes(), in_tree, out_tree)
+        except Exception:  # a damaged or foreign file costs a compilation, never the run
+            loaded = None
+        if loaded is not None:
+            _MEMO[name_key] = _checked(loaded, path, fresh, name_key)
+            return _MEMO[name_key]
+        path.unlink(missing_ok=True)
+    lowered, executable = fresh()
+    _MEMO[name_key] = executable
+    # An executable that jax's persistent cache handed back does not serialise completely.
+    cache_on = bool(jax.config.jax_compilation_cache_dir)
+    if path is not None and not cache_on and _serialisable(lowered) and _prepare_load():
+        try:
+            blob, _, _ = se.serialize(executable)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmp.write_bytes(blob)
+            os.replace(tmp, path)
+        except (OSError, ValueError, NotImplementedError):
+            pass  # an unwritable cache only costs the next run a compilation
+    return executable
