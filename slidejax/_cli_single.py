@@ -28,7 +28,7 @@ def _need_matplotlib(args, *names):
     wanted = [f"--{n}" for n in names if getattr(args, n, None) is not None]
     if wanted and not have_matplotlib():
         verb = "need" if len(wanted) > 1 else "needs"
-        raise ModuleNotFoundError(f"{' and '.join(wanted)} {verb} matplotlib", name="matplotlib")
+        raise ModuleNotFoundError(f"{' and '.join(wanted)} {verb} it", name="matplotlib")
 
 
 def _check_finite(args, *names):

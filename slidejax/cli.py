@@ -218,8 +218,8 @@ def main(argv=None) -> int:
         if e.name not in ("matplotlib", "tqdm", "PIL") or os.environ.get("SLIDEJAX_DEBUG"):
             raise
         extra = "pip install 'slidejax[plot]'" if e.name != "tqdm" else "pip install tqdm"
-        what = f"{e.msg}, which" if e.msg.startswith("--") else e.name
-        print(f"slidejax {args.command}: error: {what} is not installed ({extra})", file=sys.stderr)
+        why = f"; {e.msg}" if e.msg.startswith("--") else ""  # which option asked for it
+        print(f"slidejax {args.command}: error: {e.name} is not installed ({extra}){why}", file=sys.stderr)
         return 2
     except (ValueError, OSError) as e:
         if os.environ.get("SLIDEJAX_DEBUG"):

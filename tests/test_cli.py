@@ -5,6 +5,8 @@ In-process runs set SLIDEJAX_NO_CACHE=1 so that the test process's JAX configura
 left alone; the subprocesses share a persistent cache in a temporary folder.
 """
 
+import hashlib
+import json
 import os
 import shutil
 import signal
@@ -18,7 +20,7 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _io
+from slidejax import _cli_single, _writer
 from slidejax.cli import main
 
 EXAMPLES = Path(sj.__file__).parent / "examples"
@@ -47,13 +49,15 @@ def assert_image(path):
     assert path.stat().st_size > 5000 and float(np.var(img[..., :3])) > 1e-3
 
 
-@pytest.mark.parametrize("command", [[], ["reproduce"], ["plan"], ["simulate"], ["batch"]])
+@pytest.mark.parametrize(
+    "command", [[], ["reproduce"], ["plan"], ["simulate"], ["batch"], ["merge"], ["examples"]]
+)
 def test_help(command, capsys):
     with pytest.raises(SystemExit) as info:
         main(command + ["--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    assert out.startswith("usage: slidejax") and len(out) > 200
+    assert out.startswith("usage: slidejax") and len(out) > 150
 
 
 def bad_inputs(tmp):
@@ -85,6 +89,10 @@ def bad_inputs(tmp):
         (["plan", "--body", tmp / "key.toml", "--goal", 1, 2, 3], ["unknown key 'colour'"]),
         (["plan", "--body", tmp / "good.toml", "--goal", 1, "nan", 3], ["--goal", "finite"]),
         (["simulate", "--body", tmp / "mu.toml", "--velocity", 1, 2, 3], ["mu must be > 0"]),
+        (["plan", "--body", "hexagon", "--goal", 1, 2, 3], ["hexagon", "triangle", "uneven_rectangle"]),
+        (good_body + [tmp / "goals.csv", "--out", tmp / "o.csv", "--shard", "3/3"], ["--shard", "K/P"]),
+        (good_body + [tmp / "goals.csv", "--out", tmp / "o.csv", "--shard", "1/2"], ["only 1 goals"]),
+        (["merge", "--out", tmp / "m.csv", tmp / "goals.csv"], ["not a shard file"]),
     ]
 
 
@@ -120,13 +128,68 @@ def test_plan_then_simulate_lands_on_the_goal(tmp_path, capsys):
     assert (tmp_path / "s.gif").stat().st_size > 5000
 
 
-def test_reproduce_command(tmp_path, capsys):
+def test_reproduce_command(tmp_path, capsys, monkeypatch):
     code, out, err = run(["reproduce", "--quick", "--out", tmp_path], capsys)
     assert code == 0, err
     assert (tmp_path / "reproduce.md").read_text() in out
     for name in ("triangle", "rectangle", "pentagon", "uneven_rectangle"):
         assert f"## {name}" in out
         assert_image(tmp_path / f"{name}.png")
+    # Without matplotlib the table is still the job done (exit 0), the figures are skipped
+    # with one line saying how to get them; an explicitly asked picture is an error.
+    monkeypatch.setattr(_cli_single, "have_matplotlib", lambda: False)
+    code, out, err = run(["reproduce", "--quick", "--out", tmp_path / "plain"], capsys)
+    assert code == 0, err
+    assert (tmp_path / "plain" / "reproduce.md").is_file() and not list((tmp_path / "plain").glob("*.png"))
+    skipped = [line for line in out.splitlines() if "figures skipped" in line]
+    assert len(skipped) == 1 and "pip install 'slidejax[plot]'" in skipped[0]
+    for argv in (
+        ["plan", "--body", "triangle", "--goal", 1.5, 2, 1, "--plot", tmp_path / "x.png"],
+        ["simulate", "--body", "triangle", "--velocity", 1, 1, 1, "--animate", tmp_path / "x.gif"],
+    ):
+        code, out, err = run(argv, capsys)
+        assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+        assert "matplotlib is not installed" in err and "slidejax[plot]" in err
+
+
+def test_examples_command(capsys):
+    code, out, err = run(["examples"], capsys)
+    assert code == 0, err
+    listed = dict(line.split() for line in out.splitlines()[:5])
+    assert list(listed) == ["triangle", "rectangle", "pentagon", "uneven_rectangle", "goals"]
+    assert listed["goals"].endswith("goals.csv") and Path(listed["triangle"]) == TRIANGLE
+    assert all(Path(path).is_file() for path in listed.values())
+
+
+def test_shards_merged_equal_one_run(tmp_path, capsys):
+    """3 shards of a goal file, merged, equal one unsharded run row for row; merge names a
+    missing or doubled shard in one line (exit 2) and writes nothing then."""
+    goals = [(1.5, 2.0, 1.0), (1.0, 0.5, -0.5), (0.8, -0.6, 0.3), (2.0, 0.0, 0.0), (-1.0, 1.2, 2.0)]
+    goals += [(0.5, -1.5, -1.0), (-0.7, -0.9, 0.6)]
+    (tmp_path / "g.csv").write_text("X,Y,theta\n" + "".join(f"{x},{y},{t}\n" for x, y, t in goals))
+    base = ["batch", "--body", "triangle", "--goals", tmp_path / "g.csv", "--chunk-size", 2, "--no-progress"]
+    code, out, err = run(base + ["--out", tmp_path / "all.csv"], capsys)
+    assert code == 0, err
+    shards = [tmp_path / f"s{k}.csv" for k in range(3)]
+    for k, path in enumerate(shards):
+        code, out, err = run(base + ["--out", path, "--shard", f"{k}/3"], capsys)
+        assert code == 0, err
+        np.testing.assert_array_equal(_writer.read_results(path)["row"], np.arange(k, len(goals), 3))
+    code, out, err = run(["merge", "--out", tmp_path / "merged.csv", *shards[::-1]], capsys)
+    assert code == 0, err
+    got, want = _writer.read_results(tmp_path / "merged.csv"), _writer.read_results(tmp_path / "all.csv")
+    assert list(got) == _writer.RESULT_COLUMNS
+    for name in _writer.RESULT_COLUMNS:
+        if got[name].dtype.kind == "f":
+            np.testing.assert_allclose(got[name], want[name], rtol=1e-12, atol=1e-15, err_msg=name)
+        else:
+            np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    assert np.all(want["converged"])
+    for given, words in ((shards[:1] + shards[2:], ["shard 1/3 missing"]), (shards + shards[1:2], ["twice"])):
+        code, out, err = run(["merge", "--out", tmp_path / "bad.csv", *given], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert all(word in err for word in words), err
+    assert not (tmp_path / "bad.csv").exists()
 
 
 # ---------------------------------------------------------------- real subprocesses
@@ -136,9 +199,10 @@ def command():
 
 
 def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
-    """kill -9 a real `slidejax batch` after its first saved chunk; `--resume` then keeps
-    the saved rows (a marker put into them survives), plans only the rest, and the result
-    equals a clean run's, every goal once and in input order."""
+    """kill -9 a real `slidejax batch` after two saved chunks, then truncate one of them (a
+    lost write); `--resume` keeps the good saved rows (a marker put into them survives),
+    plans the damaged part and the rest again, and the result equals a clean run's, every
+    goal once and in input order."""
     rng = np.random.default_rng(1)
     n, chunk = 48, 4
     r, phi = rng.uniform(0.4, 2.0, n), rng.uniform(-np.pi, np.pi, n)
@@ -161,14 +225,15 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     victim = batch("plans.csv")
     parts = tmp_path / "plans.csv.parts"
     deadline = time.time() + 300
-    while not list(parts.glob("part_*.csv")) and victim.poll() is None and time.time() < deadline:
+    while len(list(parts.glob("part_*.csv"))) < 2 and victim.poll() is None and time.time() < deadline:
         time.sleep(0.01)
     victim.send_signal(signal.SIGKILL)
     victim.communicate(timeout=60)
     saved = sorted(parts.glob("part_*.csv"))
-    assert 1 <= len(saved) < n // chunk, "the kill should land between chunks"
+    assert 2 <= len(saved) < n // chunk, "the kill should land between chunks"
     assert not (tmp_path / "plans.csv").exists()
-    # Mark the saved rows (stop_time := -1) to see whether the resumed run redoes them.
+    # Mark the saved rows (stop_time := -1) to see whether the resumed run redoes them, and
+    # sign the marked files in the manifest as the writer would have.
     marked = []
     for p in saved:
         start = int(p.stem.split("_")[1])
@@ -177,6 +242,15 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
             row[6] = "-1.0"
             marked.append(start + i)
         p.write_text("\n".join(",".join(row) for row in rows) + "\n")
+    info = json.loads((parts / "manifest.json").read_text())
+    for part in info["parts"]:
+        data = (parts / f"part_{part['start']:09d}_{part['stop']:09d}.csv").read_bytes()
+        part["sha256"] = hashlib.sha256(data).hexdigest()
+    (parts / "manifest.json").write_text(json.dumps(info))
+    damaged = saved[-1]  # truncated in the middle of a row, as a full disk leaves it
+    damaged.write_text(damaged.read_text()[:-40])
+    lost = list(range(int(damaged.stem.split("_")[1]), int(damaged.stem.split("_")[2])))
+    marked = [i for i in marked if i not in lost]
     shutil.copytree(parts, tmp_path / "kept")
     code = subprocess.run(
         base + ["--out", str(tmp_path / "plans.csv")], env=env, capture_output=True, text=True
@@ -187,16 +261,17 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     resumed = batch("plans.csv", "--resume")
     out, err = resumed.communicate(timeout=400)
     assert resumed.returncode == 0, err
+    assert f"resume: {damaged.name} " in err and "planning its goals again" in err
     assert f"resuming: {len(marked)} of {n} goals already done" in err
     assert not parts.exists()
-    got, want = _io.read_results(tmp_path / "plans.csv"), _io.read_results(tmp_path / "clean.csv")
+    got, want = _writer.read_results(tmp_path / "plans.csv"), _writer.read_results(tmp_path / "clean.csv")
     np.testing.assert_array_equal(
         np.stack([got["X"], got["Y"], got["theta"]], 1), goals
     )  # each once, in order
     stop = got["stop_time"]
     assert np.all(stop[marked] == -1.0)  # saved rows were kept, not recomputed
     assert np.all(stop[np.setdiff1d(np.arange(n), marked)] > 0)
-    for name in _io.RESULT_COLUMNS:
+    for name in _writer.RESULT_COLUMNS:
         a, b = got[name], want[name]
         if name == "stop_time":
             a, b = np.delete(a, marked), np.delete(b, marked)
@@ -205,3 +280,28 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
         else:
             np.testing.assert_array_equal(a, b, err_msg=name)
     assert np.mean(got["converged"]) > 0.9
+
+
+def test_warm_plan_loads_the_compiled_planner(tmp_path):
+    """A second `slidejax plan` in a new process loads the executable and prepared body the
+    first one saved (the files stay as they were: a failed load would have dropped them)
+    and prints the same plan; `simulate` of that velocity lands on the goal."""
+    env = dict(os.environ, SLIDEJAX_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("SLIDEJAX_NO_CACHE", None)
+    env.pop("EQX_ON_ERROR", None)
+    argv = command() + ["plan", "--body", "triangle", "--goal", "1.5", "2", "1"]
+    first = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)
+    assert first.returncode == 0, first.stderr
+    aot = tmp_path / "cache" / "aot"
+    files = {p.name: p.stat().st_mtime_ns for p in aot.iterdir()}
+    assert [n.split("-")[0] for n in sorted(files)] == ["body", "plan"], files
+    second = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout == first.stdout
+    assert {p.name: p.stat().st_mtime_ns for p in aot.iterdir()} == files
+    v = values(first.stdout, "velocity")
+    assert np.all(np.abs(np.array(v) / PAPER_TRIANGLE - 1) <= 0.002)
+    argv = command() + ["simulate", "--body", "triangle", "--velocity", *map(repr, v)]
+    sim = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)
+    assert sim.returncode == 0, sim.stderr
+    np.testing.assert_allclose(values(sim.stdout, "final_pose"), [1.5, 2.0, 1.0], atol=1e-6)

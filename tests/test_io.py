@@ -1,6 +1,5 @@
-"""Body files, goal files and the crash-safe result writer (slidejax._io); no solving here."""
+"""Body files, goal files and built-in examples (slidejax._io); no solving here."""
 
-import json
 import os
 
 import numpy as np
@@ -9,7 +8,7 @@ from conftest import PENTAGON, TRIANGLE, UNEVEN
 from helpers import polygon_moments
 
 import slidejax as sj
-from slidejax import _io
+from slidejax import _friction, _io
 
 EXAMPLES = os.path.join(os.path.dirname(sj.__file__), "examples")
 
@@ -43,7 +42,10 @@ def test_body_file_defaults_and_friction(tmp_path):
     body = _io.load_body(path)
     assert float(body.g) == 9.81 and float(body.mu) == 0.3
     np.testing.assert_allclose(float(body.mass), 200.0 * 0.5)  # default density 200
-    assert isinstance(body.friction, sj.GaussQuadrature)
+    centred = getattr(_friction, "CentredRule", None)
+    # The TOML default is model = "centred" (until CentredRule exists: the library's default).
+    default = sj.Body.polygon([(0, 0), (1, 0), (0, 1)]).friction if centred is None else centred()
+    assert body.friction == default
     text = 'vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.3\n[friction]\nmodel = "gauss"\norder = 2\n'
     text += "subdivisions = 3\n"
     body = _io.load_body(write(tmp_path, "g.toml", text))
@@ -66,7 +68,10 @@ def test_body_file_defaults_and_friction(tmp_path):
         ("mu = 0.5\n", ["either", "vertices", "regions"]),
         ("mu = 0.5\n[[regions]]\nvertices = [[0, 0], [1, 0], [0, 1]]\nrho = 3\n", ["'rho'", "regions[0]"]),
         ("mu = 0.5\n[[regions]]\nvertices = [[0, 0], [1, 0], [0, 1]]\n", ["regions[0]", "'density'"]),
-        ('vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.5\n[friction]\nmodel = "fast"\n', ["friction.model"]),
+        (
+            'vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.5\n[friction]\nmodel = "fast"\n',
+            ["friction.model", '"centred"', '"gauss"', '"exact"'],
+        ),
         (
             'vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.5\n[friction]\nmodel = "exact"\norder = 3\n',
             ["'order'", "switch", "fallback_order"],
@@ -87,6 +92,44 @@ def test_body_file_errors(tmp_path, text, words):
     assert message.startswith(str(path))
     for word in words:
         assert word in message, (word, message)
+
+
+def test_centred_friction_model(tmp_path):
+    """model = "centred" passes its keys to slidejax.CentredRule; a key it does not take is a
+    one-line ValueError naming the key."""
+    base = 'vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.3\n[friction]\nmodel = "centred"\n'
+    centred = getattr(_friction, "CentredRule", None)
+    if centred is None:  # before the centred rule lands, the model says what it needs
+        with pytest.raises(ValueError, match="needs slidejax.CentredRule"):
+            _io.load_body(write(tmp_path, "c.toml", base))
+        return
+    assert _io.load_body(write(tmp_path, "c.toml", base)).friction == centred()
+    assert _io.load_body(write(tmp_path, "a.toml", base + "along = 8\n")).friction == centred(along=8)
+    with pytest.raises(ValueError) as info:
+        _io.load_body(write(tmp_path, "k.toml", base + "colour = 3\n"))
+    message = str(info.value)
+    assert "colour" in message and "CentredRule" in message and "\n" not in message
+
+
+def test_examples_by_name(tmp_path, monkeypatch):
+    """Built-in examples load by name from any folder; a path of the same name wins; an
+    unknown name lists the names."""
+    monkeypatch.chdir(tmp_path)
+    found = _io.examples()
+    assert list(found) == ["triangle", "rectangle", "pentagon", "uneven_rectangle", "goals"]
+    assert all(path.is_file() for path in found.values())
+    by_name = _io.load_body("triangle")
+    by_path = _io.load_body(os.path.join(EXAMPLES, "triangle.toml"))
+    np.testing.assert_array_equal(np.asarray(by_name.nodes), np.asarray(by_path.nodes))
+    write(tmp_path, "pentagon", "vertices = [[0, 0], [1, 0], [0, 1]]\nmu = 0.3\n")
+    np.testing.assert_allclose(float(_io.load_body("pentagon").mass), 100.0)  # the local file
+    with pytest.raises(ValueError) as info:
+        _io.load_body("hexagon")
+    message = str(info.value)
+    for name in ("hexagon", "no such file", "triangle", "rectangle", "pentagon", "uneven_rectangle"):
+        assert name in message
+    goals, _ = _io.read_goals(found["goals"])
+    assert goals.shape[1] == 3
 
 
 def test_regions_body_file(tmp_path):
@@ -143,65 +186,3 @@ def test_goal_npy(tmp_path):
         _io.read_goals(tmp_path / "bad.npy")
     with pytest.raises(ValueError, match="no such file"):
         _io.read_goals(tmp_path / "missing.csv")
-
-
-class FakePlan:
-    """The fields of a batched Plan that the writer reads, as numpy arrays."""
-
-    def __init__(self, n, offset=0):
-        i = np.arange(n) + offset
-        self.velocity = np.stack([i * 1.0, i * 0.5, -i / 3.0], axis=1)
-        self.stop_time = i * 0.1
-        self.converged = i % 2 == 0
-        self.iterations = i % 5
-        self.ode_solves = 3 * i
-        self.residual = i * 1e-9
-        self.status = np.where(i % 2 == 0, int(sj.PlanStatus.CONVERGED), int(sj.PlanStatus.SINGULAR))
-
-
-def test_result_writer_round_trip_and_resume(tmp_path):
-    """Rows written chunk by chunk, out of order and across a 'crash', come back exactly
-    once, in input order, with floats round-tripping bit for bit."""
-    n = 7
-    goals = np.random.default_rng(0).normal(size=(n, 3))
-    plan = FakePlan(n)
-    out = tmp_path / "plans.csv"
-    writer = _io.ResultWriter(out, n, "key")
-    rows = _io.result_rows(goals, plan)
-    writer.write(0, rows[0:3])
-    assert writer.missing() == [(3, 7)]
-    del writer  # "crash": no finish
-    with pytest.raises(ValueError, match="--resume"):
-        _io.ResultWriter(out, n, "key")
-    with pytest.raises(ValueError, match="other inputs"):
-        _io.ResultWriter(out, n, "other key", resume=True)
-    writer = _io.ResultWriter(out, n, "key", resume=True)
-    assert writer.resumed and writer.n_done == 3 and writer.missing() == [(3, 7)]
-    with pytest.raises(ValueError, match="overlap"):
-        writer.write(2, rows[2:4])
-    writer.write(5, rows[5:7])
-    # A part file that landed just before its manifest update still counts as done.
-    (writer.parts / writer._part_name(3, 5)).write_text(_io._csv_text(rows[3:5], header=False))
-    writer = _io.ResultWriter(out, n, "key", resume=True)
-    assert writer.missing() == []
-    writer.finish()
-    assert not writer.parts.exists()
-    back = _io.read_results(out)
-    np.testing.assert_array_equal(np.stack([back["X"], back["Y"], back["theta"]], 1), goals)
-    np.testing.assert_array_equal(np.stack([back["vx"], back["vy"], back["w"]], 1), plan.velocity)
-    np.testing.assert_array_equal(back["residual"], plan.residual)
-    np.testing.assert_array_equal(back["converged"], plan.converged)
-    assert list(back["status"][:2]) == ["CONVERGED", "SINGULAR"]
-    assert out.read_text().splitlines()[0] == ",".join(_io.RESULT_COLUMNS)
-
-
-def test_manifest_is_valid_json_after_each_write(tmp_path):
-    writer = _io.ResultWriter(tmp_path / "p.csv", 4, "k")
-    rows = _io.result_rows(np.zeros((4, 3)), FakePlan(4))
-    for start in range(4):
-        writer.write(start, rows[start : start + 1])
-        info = json.loads(writer.manifest.read_text())
-        assert info["done"] == [[i, i + 1] for i in range(start + 1)]
-    assert not [p for p in writer.parts.iterdir() if p.name.endswith(".tmp")]  # no leftovers
-    with pytest.raises(ValueError, match="does not exist"):
-        _io.ResultWriter(tmp_path / "nowhere" / "p.csv", 4, "k")

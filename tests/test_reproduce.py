@@ -92,6 +92,8 @@ def test_table_and_figures(result, tmp_path):
         assert f"## {ex.name} ({ex.figure})" in text
     assert text.count("| newton/event | 9.8 |") == 4 and text.count("| newton/event | 9.81 |") == 4
     assert "4 iterations" in text  # the paper's count is shown beside ours
+    for ex in rep.EXAMPLES:  # the friction rule each example used, as code
+        assert f"Friction rule: `{result.bodies[ex.name].friction!r}`." in text
     paths = rep.save_figures(result, tmp_path)
     assert [p.name for p in paths] == [f"{ex.name}.png" for ex in rep.EXAMPLES]
     for p in paths:
