@@ -79,8 +79,9 @@ class EndResult:
     steps: np.ndarray
 
     @property
-    def stopped(self):
-        return self.status == SimulationStatus.STOPPED
+    def stopped(self) -> bool:
+        """Whether the body came to rest (status STOPPED)."""
+        return bool(self.status == SimulationStatus.STOPPED)
 
     @property
     def message(self):

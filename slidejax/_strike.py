@@ -171,10 +171,11 @@ def _strike_for_velocity(
         NO_FEATURE,
     )
     impulse = body.mass * velocity[:2]
-    return Strike(
-        point=point,
-        point_world=start[:2] + rot @ point,
-        feature=feature.astype(jnp.int32),
+    return _placed(
+        point,
+        start,
+        rot,
+        feature,
         impulse=impulse,
         direction=u,
         magnitude=jnp.sqrt(jnp.sum(impulse**2)),
@@ -184,6 +185,11 @@ def _strike_for_velocity(
         feasible=feasible,
         status=status.astype(jnp.int32),
     )
+
+
+def _placed(point, start, rot, feature, **fields) -> Strike:
+    """A `Strike` at body-frame `point`, placed in the world by the start pose (`rot` its rotation)."""
+    return Strike(point=point, point_world=start[:2] + rot @ point, feature=feature.astype(jnp.int32), **fields)
 
 
 def strike_velocity(body, strike: Strike, start=(0.0, 0.0, 0.0)) -> Float[Array, 3]:
@@ -274,13 +280,14 @@ def strike_map(body, boundary: Boundary, loop, params, alpha_max, p_scale, start
     rot = rotation(start[2])
     impulse = mag * (rot @ u)
     dev = wrap(ang - axis)
-    return Strike(
-        point=point,
-        point_world=start[:2] + rot @ point,
-        feature=feature.astype(jnp.int32),
+    return _placed(
+        point,
+        start,
+        rot,
+        feature,
+        magnitude=mag,
         impulse=impulse,
         direction=u,
-        magnitude=mag,
         angle=dev,
         margin=half + alpha_max - jnp.abs(dev),
         offset=cross(point, u),
