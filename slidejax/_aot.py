@@ -81,7 +81,8 @@ def _machine() -> str:
             flags = next((line for line in text.splitlines() if line.startswith("flags")), "")
         except OSError:
             flags = platform.processor()
-    return f"{platform.machine()} {device.platform} {device.client.platform_version} {device.device_kind} {flags}"
+    kind = f"{device.platform} {device.client.platform_version} {device.device_kind}"
+    return f"{platform.machine()} {kind} {flags}"
 
 
 def key(name: str, args, settings) -> str:

@@ -50,7 +50,8 @@ def cmd_reproduce(args):
     (args.out / "reproduce.md").write_text(text)
     if not have_matplotlib():
         # The table is the main job; the figures are an extra that a plain install lacks.
-        print(f"\nwrote {args.out / 'reproduce.md'}; figures skipped: matplotlib is not installed ({PLOT_EXTRA})")
+        skipped = f"figures skipped: matplotlib is not installed ({PLOT_EXTRA})"
+        print(f"\nwrote {args.out / 'reproduce.md'}; {skipped}")
         return 0
     figures = rep.save_figures(result, args.out)
     print(f"\nwrote {args.out / 'reproduce.md'} and {len(figures)} figures in {args.out}")
@@ -88,7 +89,9 @@ def cmd_plan(args):
     _check_finite(args, "goal", "start", "guess")
     _need_matplotlib(args, "plot")
     prepared = _prepared(args)
-    p = plan_shared(prepared, args.goal, args.start, args.guess, args.method, args.formulation, args.max_iterations)
+    p = plan_shared(
+        prepared, args.goal, args.start, args.guess, args.method, args.formulation, args.max_iterations
+    )
     v = np.asarray(p.velocity)
     print(f"velocity    {v[0]:.10g} {v[1]:.10g} {v[2]:.10g}   (vx m/s, vy m/s, w rad/s)")
     print(f"converged   {bool(p.converged)}")

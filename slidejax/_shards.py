@@ -21,7 +21,7 @@ SHARD_COLUMNS = ("row", "shard", "n_goals", *RESULT_COLUMNS)
 
 
 def parse_shard(text: str) -> tuple[int, int]:
-    """"K/P" -> (K, P) with 0 <= K < P; ValueError saying how to write it otherwise."""
+    """Parse "K/P" into (K, P) with 0 <= K < P; ValueError saying how to write it otherwise."""
     m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", str(text))
     if m is None or not 0 <= int(m[1]) < int(m[2]):
         raise ValueError(
@@ -34,7 +34,9 @@ def parse_shard(text: str) -> tuple[int, int]:
 def shard_rows(n_goals: int, k: int, p: int) -> np.ndarray:
     """Rows K, K + P, ... of a goal file of `n_goals` rows."""
     if k >= n_goals:
-        raise ValueError(f"--shard {k}/{p}: the goal file has only {n_goals} goals; use at most {n_goals} shards")
+        raise ValueError(
+            f"--shard {k}/{p}: the goal file has only {n_goals} goals; use at most {n_goals} shards"
+        )
     return np.arange(k, n_goals, p)
 
 

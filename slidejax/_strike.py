@@ -189,7 +189,9 @@ def _strike_for_velocity(
 
 def _placed(point, start, rot, feature, **fields) -> Strike:
     """A `Strike` at body-frame `point`, placed in the world by the start pose (`rot` its rotation)."""
-    return Strike(point=point, point_world=start[:2] + rot @ point, feature=feature.astype(jnp.int32), **fields)
+    return Strike(
+        point=point, point_world=start[:2] + rot @ point, feature=feature.astype(jnp.int32), **fields
+    )
 
 
 def strike_velocity(body, strike: Strike, start=(0.0, 0.0, 0.0)) -> Float[Array, 3]:

@@ -96,7 +96,9 @@ def read_results(path):
                 raise ValueError(f"{path}, line {reader.line_num}: {e}") from None
     dtypes = {"status": str, "converged": bool, "shard": str}
     return {
-        name: np.array([r[name] for r in rows], dtype=dtypes.get(name, float if name in _FLOATS else np.int64))
+        name: np.array(
+            [r[name] for r in rows], dtype=dtypes.get(name, float if name in _FLOATS else np.int64)
+        )
         for name in columns
     }
 
@@ -194,7 +196,9 @@ class ResultWriter:
             info = json.loads(self.manifest.read_text())
             listed = {(int(p["start"]), int(p["stop"])): str(p["sha256"]) for p in info["parts"]}
         except (OSError, ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"{self.manifest}: unreadable ({e}); delete {self.parts} to start over") from None
+            raise ValueError(
+                f"{self.manifest}: unreadable ({e}); delete {self.parts} to start over"
+            ) from None
         if info.get("fingerprint") != self.fingerprint or info.get("n_goals") != self.n_goals:
             raise ValueError(
                 f"{self.parts} was made with other inputs (goals, body or options); "

@@ -19,8 +19,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ._cli_batch import cmd_batch, cmd_merge
 from ._cli_single import InputError as InputError  # noqa: F401  (raised by the commands)
 from ._cli_single import cmd_examples, cmd_plan, cmd_reproduce, cmd_simulate
