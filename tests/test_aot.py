@@ -1,0 +1,45 @@
+"""Compiled executables kept on disk (slidejax._aot): keys and the in-process memo. The
+cross-process path (save, load in a new process, call) is tested through the CLI in
+tests/test_cli.py::test_warm_plan_loads_the_compiled_planner."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import slidejax as sj
+from slidejax import _aot
+
+
+def test_key_covers_what_shapes_the_executable():
+    tri = [(0, 0), (0.2, 0), (0, 0.1)]
+    a, b = sj.Body.polygon(tri), sj.Body.polygon(tri, friction=sj.GaussQuadrature(order=2))
+    heavy = sj.Body.polygon(tri, density=400.0)
+    (la, _, ia), (_, _, ib), (lh, _, ih) = _aot.split(a), _aot.split(b), _aot.split(heavy)
+    args = (la, np.zeros(3))
+    base = _aot.key("plan", args, ("newton", ia))
+    assert base == _aot.key("plan", args, ("newton", ia))  # stable
+    assert base != _aot.key("plan", args, ("broyden", ia))  # settings
+    assert base != _aot.key("simulate", args, ("newton", ia))  # function
+    assert base != _aot.key("plan", (la, np.zeros(4)), ("newton", ia))  # shapes
+    assert base != _aot.key("plan", (la, np.zeros(3, np.float32)), ("newton", ia))  # dtypes
+    assert ia != ib  # the friction rule's parameters are part of the identity
+    assert ia == ih and base == _aot.key("plan", (lh, np.zeros(3)), ("newton", ih))  # data is not
+    assert not all(np.array_equal(x, y) for x, y in zip(la, lh))
+
+
+def test_memo_compiles_once_per_key(monkeypatch):
+    monkeypatch.setattr(_aot, "_FOLDER", [None])
+    made = []
+
+    def make():
+        made.append(1)
+        return lambda x, y: {"s": jnp.sum(x) * y, "d": jnp.diff(x)}
+
+    x = np.arange(4.0)
+    first = _aot.compiled("test-sum", make, (x, np.float64(2.0)), ("s", "d"), ("memo",))
+    again = _aot.compiled("test-sum", make, (x, np.float64(2.0)), ("s", "d"), ("memo",))
+    out = again(x + 1.0, np.float64(3.0))
+    assert first is again and len(made) == 1
+    assert float(out["s"]) == pytest.approx(3.0 * np.sum(x + 1.0)) and np.all(np.asarray(out["d"]) == 1.0)
+    _aot.compiled("test-sum", make, (np.arange(5.0), np.float64(2.0)), ("s", "d"), ("memo",))
+    assert len(made) == 2  # another shape is another executable
