@@ -14,6 +14,8 @@ from ._body import Body as Body  # noqa: E402
 from ._dynamics import SolverSettings as SolverSettings  # noqa: E402
 from ._dynamics import Trajectory as Trajectory  # noqa: E402
 from ._dynamics import simulate as simulate  # noqa: E402
+from ._friction import AbstractFriction as AbstractFriction  # noqa: E402
+from ._friction import CentredRule as CentredRule  # noqa: E402
 from ._friction import EdgeIntegrals as EdgeIntegrals  # noqa: E402
 from ._friction import GaussQuadrature as GaussQuadrature  # noqa: E402
 from ._friction import PointSupports as PointSupports  # noqa: E402

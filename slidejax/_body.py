@@ -18,23 +18,10 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import _geometry as geo
-from ._friction import EdgeIntegrals, GaussQuadrature, PointSupports
-from ._quadrature import triangle_rule
-
-
-def _is_concrete(x) -> bool:
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
-
-
-def _check_positive(name: str, value, hint: str):
-    """ValueError unless `value` is finite and > 0 (skipped for traced values)."""
-    if not _is_concrete(value):
-        return
-    v = np.asarray(value, dtype=np.float64)
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite, got {value}; {hint}")
-    if not np.all(v > 0):
-        raise ValueError(f"{name} must be > 0, got {value}; {hint}")
+from ._friction import AbstractFriction, CentredRule, PointSupports
+from ._geometry import check_positive, is_concrete
+from ._mass import MASS_RULE, moments, node_cloud
+from ._points import point_fields
 
 
 class Body(eqx.Module):
@@ -70,7 +57,7 @@ class Body(eqx.Module):
     region_density: Float[Array, " r"]
     density_params: Any
     density_fn: Callable | None = eqx.field(static=True)
-    friction: GaussQuadrature | EdgeIntegrals | PointSupports = eqx.field(static=True)
+    friction: AbstractFriction = eqx.field(static=True)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -80,7 +67,7 @@ class Body(eqx.Module):
         density: float | Callable = 200.0,
         mu: float = 0.5,
         g: float = 9.81,
-        friction: GaussQuadrature | EdgeIntegrals | None = None,
+        friction: AbstractFriction | None = None,
         density_params: Any = None,
     ) -> Body:
         """A simple polygon, convex or not, vertices in either orientation.
@@ -91,7 +78,9 @@ class Body(eqx.Module):
           `rho(x, y)` of as-given coordinates (`rho(x, y, density_params)` when
           `density_params` is given, so that the parameters can be fitted).
         - `mu`, `g`: friction coefficient and gravity (m/s^2).
-        - `friction`: `GaussQuadrature()` (default) or `EdgeIntegrals()`.
+        - `friction`: a friction strategy; default `CentredRule()` (exact for any density).
+          `GaussQuadrature()` is the paper's body-fixed cloud (App. B), `EdgeIntegrals()`
+          the closed form for constant density.
         """
         if callable(density):
             return cls._build([(vertices, 1.0)], mu, g, friction, density, density_params)
@@ -103,7 +92,7 @@ class Body(eqx.Module):
         regions: Sequence[tuple[Sequence[Sequence[float]], float]],
         mu: float = 0.5,
         g: float = 9.81,
-        friction: GaussQuadrature | EdgeIntegrals | None = None,
+        friction: AbstractFriction | None = None,
     ) -> Body:
         """Piecewise-constant density over non-overlapping polygons `[(vertices, rho), ...]`.
 
@@ -116,10 +105,9 @@ class Body(eqx.Module):
         return cls._build(regions, mu, g, friction, None, None)
 
     # ------------------------------------------------------------------ standard shapes
+    # density, mu, g and friction are those of `Body.polygon`.
     @classmethod
-    def rectangle(
-        cls, w: float, h: float, density: float = 200.0, mu: float = 0.5, g: float = 9.81, friction=None
-    ) -> Body:
+    def rectangle(cls, w: float, h: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A w x h rectangle, as-given corners (0, 0), (w, 0), (w, h), (0, h) (the paper's)."""
         _check_size("rectangle width w", w)
         _check_size("rectangle height h", h)
@@ -127,21 +115,13 @@ class Body(eqx.Module):
 
     @classmethod
     def regular_polygon(
-        cls, n: int, radius: float, density: float = 200.0, mu: float = 0.5, g: float = 9.81, friction=None
+        cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None
     ) -> Body:
         """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
         return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
 
     @classmethod
-    def disk(
-        cls,
-        radius: float,
-        sides: int = 64,
-        density: float = 200.0,
-        mu: float = 0.5,
-        g: float = 9.81,
-        friction=None,
-    ) -> Body:
+    def disk(cls, radius: float, sides: int = 64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A disk as the inscribed regular polygon of `sides` sides, centred on the origin.
 
         Its area falls short of pi r^2 by the relative amount 1 - sin(2 pi/n) n/(2 pi), about
@@ -150,16 +130,7 @@ class Body(eqx.Module):
         return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
 
     @classmethod
-    def annulus(
-        cls,
-        r_in: float,
-        r_out: float,
-        sides: int = 64,
-        density: float = 200.0,
-        mu: float = 0.5,
-        g: float = 9.81,
-        friction=None,
-    ) -> Body:
+    def annulus(cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
         two inscribed regular polygons. Area and inertia fall short of the round ring's as
         for `disk`, by about (2 pi/n)^2/6 and twice that."""
@@ -202,22 +173,34 @@ class Body(eqx.Module):
 
         Example, a tripod: `Body.points([(0, 0), (0.3, 0), (0.1, 0.2)], [0.3, 0.3, 0.4], 2.0, 0.02)`
         """
-        from ._points import point_body
-
-        return point_body(cls, points, loads, mass, inertia, mu, g, com, outline, friction)
+        fields = point_fields(points, loads, mass, inertia, mu, g, com, outline, friction)
+        return cls(
+            **fields,
+            node_smoothing2=jnp.zeros(len(fields["nodes"])),
+            edges=jnp.zeros((0, 2, 2)),
+            edge_density=jnp.zeros((0,)),
+            triangles=jnp.zeros((0, 3, 2)),
+            triangle_region=jnp.zeros((0,), dtype=int),
+            region_density=jnp.zeros((0,)),
+            density_params=None,
+            density_fn=None,
+        )
 
     @classmethod
     def _build(cls, regions, mu, g, friction, density_fn, density_params) -> Body:
-        friction = GaussQuadrature() if friction is None else friction
-        if not isinstance(friction, (GaussQuadrature, EdgeIntegrals)):
-            raise ValueError(f"friction must be GaussQuadrature(...) or EdgeIntegrals(), got {friction!r}")
-        if density_fn is not None and isinstance(friction, EdgeIntegrals):
+        friction = CentredRule() if friction is None else friction
+        if not isinstance(friction, AbstractFriction) or isinstance(friction, PointSupports):
             raise ValueError(
-                "EdgeIntegrals needs piecewise-constant density; use GaussQuadrature() "
-                "for a density function, or Body.regions for constant pieces"
+                f"friction must be a strategy for a contact area, e.g. CentredRule() (the default), "
+                f"GaussQuadrature(...) or EdgeIntegrals(), got {friction!r} (PointSupports is for Body.points)"
             )
-        _check_positive("mu", mu, "the friction coefficient is positive")
-        _check_positive("g", g, "gravity is positive, in m/s^2")
+        if density_fn is not None and not friction.accepts_density_function():
+            raise ValueError(
+                f"{type(friction).__name__} needs piecewise-constant density; use CentredRule() "
+                "(the default) for a density function, or Body.regions for constant pieces"
+            )
+        check_positive("mu", mu, "the friction coefficient is positive")
+        check_positive("g", g, "gravity is positive, in m/s^2")
         outlines, tris, tri_region, rhos = [], [], [], []
         for k, region in enumerate(regions):
             try:
@@ -227,7 +210,7 @@ class Body(eqx.Module):
             what = "vertices" if len(regions) == 1 else f"region {k} vertices"
             v = geo.validate_polygon(geo.as_vertices(verts, what), what)
             name = "density" if len(regions) == 1 else f"region {k} density"
-            _check_positive(name, rho, "density is mass per area in kg/m^2")
+            check_positive(name, rho, "density is mass per area in kg/m^2")
             outlines.append(v)
             idx = geo.triangulate(v)
             tris.append(v[idx])
@@ -252,7 +235,7 @@ class Body(eqx.Module):
             density_fn=density_fn,
             density_params=density_params,
         )
-        if density_fn is not None and _is_concrete(body.node_mass):
+        if density_fn is not None and is_concrete(body.node_mass):
             if not np.all(np.isfinite(body.node_mass)) or not np.all(body.node_mass > 0):
                 raise ValueError(
                     "the density function must be finite and > 0 over the whole polygon "
@@ -321,26 +304,14 @@ def _ngon(n, radius, what: str, count: str = "n") -> np.ndarray:
 def _assemble(
     *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params
 ) -> Body:
-    """Node cloud and mass properties (App. A, eqs. 35-42) as traceable array code."""
-    order, subdivisions = friction.rule
-    bary, frac = triangle_rule(order, subdivisions)
-    p = triangles  # (T, 3, 2), as-given frame
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    area = 0.5 * jnp.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])  # |J| of eq. (44) is area/2
-    nodes = jnp.einsum("md,tdk->tmk", jnp.asarray(bary), p).reshape(-1, 2)
-    node_area = (area[:, None] * jnp.asarray(frac)[None, :]).reshape(-1)
-    if density_fn is None:
-        rho = jnp.repeat(region_density[triangle_region], len(frac))
-    elif density_params is None:
-        rho = density_fn(nodes[:, 0], nodes[:, 1])
+    """Node cloud, edges and mass properties (App. A, eqs. 35-42) as traceable array code."""
+    args = (triangles, triangle_region, region_density)
+    rule = friction.node_rule(density_fn is not None)
+    nodes, node_area, node_mass = node_cloud(*args, rule, density_fn, density_params)
+    if density_fn is None or friction.mass_from_cloud:
+        mass, com, inertia = moments(nodes, node_mass)  # exact for constant pieces
     else:
-        rho = density_fn(nodes[:, 0], nodes[:, 1], density_params)
-    rho = jnp.broadcast_to(jnp.asarray(rho, dtype=node_area.dtype), node_area.shape)
-    node_mass = node_area * rho
-    mass = jnp.sum(node_mass)  # eq. (35)
-    com = jnp.sum(node_mass[:, None] * nodes, axis=0) / mass  # eqs. (36)-(38)
-    r = nodes - com  # eq. (39)
-    inertia = jnp.sum(node_mass * jnp.sum(r**2, axis=-1))  # eqs. (40)-(42)
+        mass, com, inertia = moments(*node_cloud(*args, MASS_RULE, density_fn, density_params)[::2])
     body_outlines = tuple(o - com for o in outlines)
     if friction.needs_edges():
         edges = jnp.concatenate([jnp.stack([o, jnp.roll(o, -1, axis=0)], axis=1) for o in body_outlines])
@@ -357,7 +328,7 @@ def _assemble(
         com=com,
         inertia=inertia,
         radius=radius,
-        nodes=r,
+        nodes=nodes - com,
         node_mass=node_mass,
         node_smoothing2=friction.node_smoothing**2 * node_area,
         edges=edges,

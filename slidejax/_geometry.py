@@ -7,7 +7,24 @@ so that the traced code in `_body.py` can stay differentiable in the vertex posi
 
 from __future__ import annotations
 
+import jax
 import numpy as np
+
+
+def is_concrete(x) -> bool:
+    """True when no leaf of `x` is a JAX tracer (so NumPy checks can run on it)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
+
+
+def check_positive(name: str, value, hint: str):
+    """ValueError unless `value` is finite and > 0 (skipped for traced values)."""
+    if not is_concrete(value):
+        return
+    v = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {value}; {hint}")
+    if not np.all(v > 0):
+        raise ValueError(f"{name} must be > 0, got {value}; {hint}")
 
 
 def as_vertices(vertices, what: str = "vertices") -> np.ndarray:

@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _geometry as geo
+from ._friction import PointSupports
+from ._geometry import check_positive
 
 
 def _hull(p: np.ndarray) -> np.ndarray | None:
@@ -134,22 +136,20 @@ def support_model(points, loads, mass, inertia, com, outline) -> dict:
     )
 
 
-def point_body(cls, points, loads, mass, inertia, mu, g, com, outline, friction):
-    """Build `Body.points` (see its docstring): the node cloud is the feet, node_mass f_i m."""
-    from ._body import _check_positive
-    from ._friction import PointSupports
-
+def point_fields(points, loads, mass, inertia, mu, g, com, outline, friction) -> dict:
+    """The `Body` fields of `Body.points` (see its docstring): the node cloud is the feet,
+    node_mass f_i m, and the friction `PointSupports`."""
     friction = PointSupports() if friction is None else friction
     if not isinstance(friction, PointSupports):
         raise ValueError(f"Body.points takes friction=PointSupports(...), got {friction!r}")
-    _check_positive("mu", mu, "the friction coefficient is positive")
-    _check_positive("g", g, "gravity is positive, in m/s^2")
-    _check_positive("mass", mass, "the mass is in kg")
+    check_positive("mu", mu, "the friction coefficient is positive")
+    check_positive("g", g, "gravity is positive, in m/s^2")
+    check_positive("mass", mass, "the mass is in kg")
     model = support_model(points, loads, mass, inertia, com, outline)
     mass = jnp.asarray(mass, dtype=jnp.result_type(float))
     if inertia is None:
         inertia = mass * model["moment2"]
-    _check_positive("inertia", inertia, "the moment of inertia about the COM is in kg m^2")
+    check_positive("inertia", inertia, "the moment of inertia about the COM is in kg m^2")
     inertia = jnp.asarray(inertia, dtype=mass.dtype)
     com = jnp.asarray(model["com"])
     # `time_bound` takes the friction power to be at least m S (L / radius) / sqrt(2). At
@@ -160,23 +160,9 @@ def point_body(cls, points, loads, mass, inertia, mu, g, com, outline, friction)
         model["reach"], jnp.maximum(jnp.sqrt(l2), l2 * model["foot_reach"] / model["moment2"])
     )
     hull = model["outline"]
-    return cls(
-        mu=jnp.asarray(mu, dtype=mass.dtype),
-        g=jnp.asarray(g, dtype=mass.dtype),
-        mass=mass,
-        com=com,
-        inertia=inertia,
-        radius=radius,
-        nodes=jnp.asarray(model["points"]) - com,
-        node_mass=mass * jnp.asarray(model["fractions"]),
-        node_smoothing2=jnp.zeros(len(model["points"])),
-        edges=jnp.zeros((0, 2, 2)),
-        edge_density=jnp.zeros((0,)),
+    return dict(
+        mu=jnp.asarray(mu, dtype=mass.dtype), g=jnp.asarray(g, dtype=mass.dtype), friction=friction,
+        mass=mass, com=com, inertia=inertia, radius=radius,
+        nodes=jnp.asarray(model["points"]) - com, node_mass=mass * jnp.asarray(model["fractions"]),
         outlines=() if hull is None else (jnp.asarray(hull) - com,),
-        triangles=jnp.zeros((0, 3, 2)),
-        triangle_region=jnp.zeros((0,), dtype=int),
-        region_density=jnp.zeros((0,)),
-        density_params=None,
-        density_fn=None,
-        friction=friction,
-    )
+    )  # fmt: skip

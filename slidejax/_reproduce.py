@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import SolverSettings, simulate, time_bound
-from ._friction import GaussQuadrature
+from ._friction import CentredRule, GaussQuadrature
 from ._io import load_body
 from ._planner import initial_guess, plan
 from ._residuals import to_start_frame, velocity_to_world
@@ -98,19 +98,26 @@ class Reproduction:
     bodies: dict  # name -> the (unpadded) body at g = 9.8
 
 
-def pad_nodes(body, n: int):
+def pad_nodes(body, n: int, edge_bucket: int = 8):
     """The same body for the dynamics with `n` nodes: extra nodes at the COM, zero mass.
 
-    Only the node cloud and the mass properties enter the right-hand side; the fields that
-    differ in shape between bodies and are used only to rebuild or draw them are emptied,
-    so the result must not be drawn or `replace`d.
+    The boundary edges (when the friction reads them) are padded to a multiple of
+    `edge_bucket` with zero-length edges at the COM of zero density, whose fan triangles
+    and edge integrals are exactly 0. Only the node cloud, the edges and the mass
+    properties enter the right-hand side; the fields that differ in shape between bodies
+    and are used only to rebuild or draw them are emptied, so the result must not be drawn
+    or `replace`d.
     """
     k = n - body.nodes.shape[0]
+    e = body.edges.shape[0]
+    extra = (-(-e // edge_bucket) * edge_bucket - e) if e else 0
     return dataclasses.replace(
         body,
         nodes=jnp.concatenate([body.nodes, jnp.zeros((k, 2))]),
         node_mass=jnp.concatenate([body.node_mass, jnp.zeros(k)]),
         node_smoothing2=jnp.concatenate([body.node_smoothing2, jnp.zeros(k)]),
+        edges=jnp.concatenate([body.edges, jnp.zeros((extra, 2, 2))]),
+        edge_density=jnp.concatenate([body.edge_density, jnp.zeros(extra)]),
         outlines=(),
         triangles=jnp.zeros((0, 3, 2)),
         triangle_region=jnp.zeros((0,), int),
@@ -118,14 +125,21 @@ def pad_nodes(body, n: int):
     )
 
 
-def bucket(body):
-    """`body` padded to a multiple of `NODE_BUCKET` nodes (quadrature bodies only), so that
-    every body file of up to that many nodes shares one compiled planner and simulator,
-    in this process and through the persistent compilation cache."""
-    if not isinstance(body.friction, GaussQuadrature):
-        return body  # EdgeIntegrals also reads the edges, which do not pad
+def bucket(body, centred_nodes: int = 144):
+    """`body` padded so that every body file of up to a bucket's size shares one compiled
+    planner and simulator, in this process and through the persistent compilation cache:
+    `GaussQuadrature` bodies to a multiple of `NODE_BUCKET` nodes, `CentredRule` bodies
+    (the default) to a multiple of `centred_nodes` far-field nodes (the paper's largest
+    body has 144) and of 8 edges. `EdgeIntegrals` and `PointSupports` bodies are left as
+    they are."""
+    if isinstance(body.friction, GaussQuadrature):
+        size = NODE_BUCKET
+    elif isinstance(body.friction, CentredRule):
+        size = centred_nodes
+    else:
+        return body
     n = body.nodes.shape[0]
-    return pad_nodes(body, -(-n // NODE_BUCKET) * NODE_BUCKET)
+    return pad_nodes(body, -(-n // size) * size)
 
 
 @eqx.filter_jit

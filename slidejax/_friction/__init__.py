@@ -3,6 +3,8 @@
 A family of interchangeable strategies with one abstract base (`AbstractFriction`), chosen
 per body with `friction=`; one module each, as diffrax keeps its `_solver/`:
 
+- `CentredRule` (`_centred.py`), the default: Gauss quadrature laid out about the
+  instantaneous centre of rotation, exact for constant, piecewise-constant and smooth density.
 - `GaussQuadrature` (`_gauss.py`): the paper's App. B, a static body-fixed node cloud.
 - `EdgeIntegrals` (`_edges.py`): exact for piecewise-constant density, closed-form edge
   integrals about the instantaneous centre of rotation.
@@ -12,6 +14,7 @@ All work in the body frame; `friction` (`_world.py`) rotates in and out of the w
 """
 
 from ._base import AbstractFriction as AbstractFriction
+from ._centred import CentredRule as CentredRule
 from ._edges import EdgeIntegrals as EdgeIntegrals
 from ._gauss import GaussQuadrature as GaussQuadrature
 from ._gauss import node_sum as node_sum

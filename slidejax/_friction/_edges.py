@@ -34,6 +34,9 @@ class EdgeIntegrals(AbstractFriction):
     def needs_edges(self) -> bool:
         return True
 
+    def accepts_density_function(self) -> bool:
+        return False
+
     def body_frame(self, body, vb, w):
         speed2 = vb[0] ** 2 + vb[1] ** 2
         far = speed2 >= (self.switch * body.radius * w) ** 2

@@ -45,6 +45,10 @@ class GaussQuadrature(AbstractFriction):
     def node_smoothing(self) -> float:
         return float(self.smoothing)
 
+    @property
+    def mass_from_cloud(self) -> bool:
+        return True  # App. A: the cloud that gives the friction gives the mass properties
+
     def needs_edges(self) -> bool:
         return False
 
