@@ -1,5 +1,6 @@
 """Mass properties (paper App. A, eqs. 35-42) against closed forms, and input validation."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import ANGLE_A, L_SHAPE, MU, PENTAGON, RECTANGLE, RHO, TRIANGLE, UNEVEN, G
@@ -7,7 +8,8 @@ from helpers import polygon_moments, regular_polygon
 
 import slidejax as sj
 
-STRATEGIES = [sj.GaussQuadrature(), sj.GaussQuadrature(2, 1, 0.0), sj.EdgeIntegrals()]
+STRATEGIES = [sj.CentredRule(), sj.GaussQuadrature(), sj.GaussQuadrature(2, 1, 0.0), sj.EdgeIntegrals()]
+IDS = ["centred", "gauss", "gauss-2-1", "edges"]
 # The collapsed Gauss rule of order p is exact for degree 2p - 2 >= 2, so mass, first and
 # second moments come out exact to round-off for every strategy.
 RTOL = 1e-12
@@ -19,7 +21,7 @@ def assert_props(body, m, com, inertia, rtol=RTOL):
     np.testing.assert_allclose(float(body.inertia), inertia, rtol=rtol)
 
 
-@pytest.mark.parametrize("friction", STRATEGIES, ids=["gauss", "gauss-2-1", "edges"])
+@pytest.mark.parametrize("friction", STRATEGIES, ids=IDS)
 def test_triangle_closed_form(friction):
     """Triangle: m = rho b c sin(A)/2, COM = vertex mean, I_com = m (a^2+b^2+c^2)/36."""
     b, c = 0.17, 0.2
@@ -29,7 +31,7 @@ def test_triangle_closed_form(friction):
     assert_props(body, m, np.mean(np.asarray(TRIANGLE), axis=0), m * (a2 + b**2 + c**2) / 36)
 
 
-@pytest.mark.parametrize("friction", STRATEGIES, ids=["gauss", "gauss-2-1", "edges"])
+@pytest.mark.parametrize("friction", STRATEGIES, ids=IDS)
 def test_rectangle_closed_form(friction):
     """Rectangle w x h: m = rho w h, COM at the centre, I = m (w^2 + h^2) / 12."""
     body = sj.Body.polygon(RECTANGLE, RHO, MU, G, friction=friction)
@@ -116,6 +118,48 @@ def test_density_function_linear_in_x():
         RECTANGLE, lambda x, y, p: p[0] + p[1] * x, MU, G, density_params=np.array([a, b])
     )
     assert_props(params, *_linear_density_moments(a, b, 0.2, 0.1))
+
+
+def _smooth_rho(x, y, np=np):
+    return 200.0 * (1.0 + 3.0 * x + 2.0 * y**2 + 0.5 * np.sin(20.0 * x))
+
+
+def _dblquad_moments(vertices, rho):
+    """Mass, COM and inertia about the COM of rho over a convex polygon by scipy dblquad,
+    on the fan of triangles from vertex 0 (each as x between two lines, y between them)."""
+    from scipy.integrate import dblquad
+
+    v = np.asarray(vertices, dtype=float)
+    sums = np.zeros(6)  # 1, x, y, x^2 + y^2 weighted by rho
+    for k in range(1, len(v) - 1):
+        a, b, c = v[0], v[k], v[k + 1]
+
+        def integrand(t, s, f):  # (s, t) on the unit triangle, area element 2A
+            p = a + s * (b - a) + t * (c - a)
+            return f(p[0], p[1]) * rho(p[0], p[1])
+
+        jac = abs((b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0])
+        for i, f in enumerate([lambda x, y: 1.0, lambda x, y: x, lambda x, y: y, lambda x, y: x * x + y * y]):
+            sums[i] += jac * dblquad(integrand, 0, 1, 0, lambda s: 1 - s, args=(f,), epsabs=0, epsrel=1e-13)[0]
+    m = sums[0]
+    com = sums[1:3] / m
+    return m, com, sums[3] - m * np.sum(com**2)
+
+
+@pytest.mark.parametrize("friction", [sj.CentredRule(), sj.GaussQuadrature()], ids=["centred", "gauss"])
+def test_smooth_density_mass_properties_exact(friction):
+    """rho = 200 (1 + 3x + 2y^2 + 0.5 sin 20x): mass, COM and inertia to 1e-12 relative of
+    scipy's dblquad, for every strategy: they come from a high-order rule of their own
+    (`_mass.MASS_RULE`), except GaussQuadrature's, which are its own cloud's (paper App. A),
+    off by ~1e-6 at its default rule, and exact only as that cloud is refined."""
+    body = sj.Body.polygon(PENTAGON, lambda x, y: _smooth_rho(x, y, jnp), MU, G, friction=friction)
+    m, com, inertia = _dblquad_moments(PENTAGON, _smooth_rho)
+    if isinstance(friction, sj.GaussQuadrature):
+        cloud = (np.sum(body.node_mass), np.sum(np.asarray(body.node_mass) * np.sum(np.asarray(body.nodes) ** 2, 1)))
+        np.testing.assert_allclose(cloud, [float(body.mass), float(body.inertia)], rtol=1e-13)
+        assert 1e-9 < abs(float(body.mass) / m - 1) < 1e-4  # the cloud's own (inexact) quadrature
+    else:
+        assert_props(body, m, com, inertia, rtol=1e-12)
 
 
 def test_replace_rescales_density_and_keeps_geometry(uneven_rectangle):
@@ -234,6 +278,16 @@ def test_invalid_regions_and_strategy_raise():
         sj.Body.polygon(SQUARE, friction="gauss")
     with pytest.raises(ValueError, match="EdgeIntegrals needs piecewise-constant"):
         sj.Body.polygon(SQUARE, lambda x, y: 1.0 + x, friction=sj.EdgeIntegrals())
+    with pytest.raises(ValueError, match="PointSupports is for Body.points"):
+        sj.Body.polygon(SQUARE, friction=sj.PointSupports())
+    for bad, match in [
+        (dict(along=0), "along must be an integer >= 1"),
+        (dict(radial=2.5), "radial must be an integer >= 1"),
+        (dict(far_order=1), "far_order must be >= 2"),
+        (dict(switch=0.5), "switch must be > 1 body radius"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            sj.CentredRule(**bad)
     with pytest.raises(ValueError, match="order must be >= 2"):
         sj.GaussQuadrature(order=1)
     with pytest.raises(ValueError, match="subdivisions must be >= 1"):

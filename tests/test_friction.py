@@ -11,8 +11,8 @@ from scipy import integrate
 
 import slidejax as sj
 
-GAUSS = [sj.GaussQuadrature(), sj.GaussQuadrature(smoothing=0.0), sj.EdgeIntegrals()]
-GAUSS_IDS = ["gauss", "gauss-unsmoothed", "edges"]
+GAUSS = [sj.CentredRule(), sj.GaussQuadrature(), sj.GaussQuadrature(smoothing=0.0), sj.EdgeIntegrals()]
+GAUSS_IDS = ["centred", "gauss", "gauss-unsmoothed", "edges"]
 
 
 def velocity_about(c, w):
@@ -257,11 +257,12 @@ def test_no_nan_when_a_node_is_at_rest(friction):
             np.testing.assert_allclose(jf, jr, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("friction", [sj.CentredRule(), sj.EdgeIntegrals()], ids=["centred", "edges"])
 @pytest.mark.parametrize("where", ["vertex", "edge-midpoint"])
-def test_no_nan_when_centre_on_boundary(where):
-    """EdgeIntegrals with the rotation centre exactly on a vertex or an edge (h = 0, |r - c| = 0
+def test_no_nan_when_centre_on_boundary(where, friction):
+    """The exact rules with the rotation centre exactly on a vertex or an edge (h = 0, |r - c| = 0
     at an end): finite value and gradients, equal to the value a hair inside."""
-    body = body_of("triangle", sj.EdgeIntegrals())
+    body = body_of("triangle", friction)
     o = np.asarray(body.outlines[0])
     c = o[1] if where == "vertex" else 0.5 * (o[1] + o[2])
     val, _, _ = _finite_everywhere(body, velocity_about(c, 2.0))
@@ -295,7 +296,9 @@ def test_rotation_invariance(friction):
             np.testing.assert_allclose(fw[2], fb[2], rtol=1e-11, atol=1e-12 * ts)
 
 
-@pytest.mark.parametrize("friction", [sj.GaussQuadrature(), sj.EdgeIntegrals()], ids=["gauss", "edges"])
+@pytest.mark.parametrize(
+    "friction", [sj.CentredRule(), sj.GaussQuadrature(), sj.EdgeIntegrals()], ids=["centred", "gauss", "edges"]
+)
 def test_jacobian_matches_finite_differences(friction):
     """d(friction)/d(velocity, theta) by jax.jacfwd equals central differences (rtol 1e-6)."""
     body = body_of("pentagon", friction)

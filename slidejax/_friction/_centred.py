@@ -60,9 +60,10 @@ class CentredRule(AbstractFriction):
       constant pieces to ~1e-13 of mu g m (torque over L = sqrt(I/m)) for c anywhere inside,
       on or near the boundary (12: 1e-9, the torque's cosh^2 integrand is the harder one).
     - `radial`: Gauss points in z from c to each edge, used only for a density function
-      (constant pieces have exact radial moments). rho = 200 (1 + 3x + 2y^2 + 0.5 sin 20x)
-      on the paper's 0.2 m triangle needs 8 (with `along` 16: ~1e-9 inside, 2e-11 at the
-      switch); roughly two more per extra oscillation of rho along a ray from c.
+      (constant pieces have exact radial moments). For rho = 200 (1 + 3x + 2y^2 + 0.5 sin 20x)
+      on the paper's 0.2 m triangle and pentagon, 10 (with `along` 16) gives ~1e-12 inside
+      and 1e-12 at the switch (8: 1e-9 and 6e-9); a rho that varies faster along the rays
+      from c (up to `smooth_switch` radii long) needs more, about two per extra oscillation.
     - `switch`, `smooth_switch`: |c| / body radius beyond which the body-fixed cloud takes
       over, for constant pieces and for a density function. The fan's triangles grow with
       |c| and cancel (constant pieces lose ~(|c| / radius)^2 ulps), and along rays that long
@@ -73,7 +74,7 @@ class CentredRule(AbstractFriction):
     """
 
     along: int = 16
-    radial: int = 8
+    radial: int = 10
     switch: float = 8.0
     smooth_switch: float = 2.0
     far_order: int = 6
