@@ -281,9 +281,9 @@ def test_invalid_regions_and_strategy_raise():
     with pytest.raises(ValueError, match="PointSupports is for Body.points"):
         sj.Body.polygon(SQUARE, friction=sj.PointSupports())
     for bad, match in [
-        (dict(along=0), "along must be an integer >= 1"),
+        (dict(along=1), "along must be an integer >= 2"),
         (dict(radial=2.5), "radial must be an integer >= 1"),
-        (dict(far_order=1), "far_order must be >= 2"),
+        (dict(far_order=1), "far_order must be an integer >= 2"),
         (dict(switch=0.5), "switch must be > 1 body radius"),
     ]:
         with pytest.raises(ValueError, match=match):

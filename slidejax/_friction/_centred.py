@@ -17,9 +17,9 @@ gives |p| = h cosh t and dA = h^2 z cosh(t) dz dt, so that the integrands are en
 
 Fixed-order Gauss-Legendre in t (`along`) and, for a density function, in z (`radial`)
 does the rest; for constant density per region the radial moments are exact (1/2 and 1/3).
-A triangle that collapses (c on the edge's line, h = 0) still has a derivative in c (its
-area grows like h): it is evaluated at |h| = `_H_FLOOR` L and scaled by h / that, which
-keeps both the value and the derivative right to O(_H_FLOOR).
+A triangle that collapses (c on or within `_H_FLOOR` L of the edge's line) still has a
+derivative in c (its area grows like h): there the along-edge rule is Gauss in s split at
+the foot instead (`_along_edge`), which gives the value and the derivative at h = 0.
 
 Far from the body (near pure translation) the triangles grow and cancel; there the smooth
 integrand goes to the body-fixed Gauss cloud (`node_sum`), as in `EdgeIntegrals`.
@@ -37,7 +37,7 @@ from ._base import AbstractFriction
 from ._common import safe_sqrt
 from ._gauss import node_sum
 
-_H_FLOOR = 1e-12  # |h| / L below which an edge's triangle is evaluated at that height
+_H_FLOOR = 1e-8  # |h| / L below which an edge's triangle collapses (`_along_edge`)
 
 
 @functools.cache
@@ -56,12 +56,14 @@ class CentredRule(AbstractFriction):
     move with the instantaneous centre. No smoothing: the result is smooth in c.
 
     **Arguments:**
-    - `along`: Gauss points in t along each boundary edge. 16 gives the force and torque of
-      constant pieces to ~1e-13 of mu g m (torque over L = sqrt(I/m)) for c anywhere inside,
-      on or near the boundary (12: 1e-9, the torque's cosh^2 integrand is the harder one).
+    - `along`: Gauss points in t along each boundary edge (>= 2). 20 gives the force and
+      torque of constant pieces to ~1e-14 of mu g m (torque over L = sqrt(I/m)) for c
+      anywhere inside, on or near the boundary, and their derivatives in c to 1e-10 (16:
+      values 1e-13 but torque derivatives 1e-6 with c 1e-8 L from an edge's line; 12:
+      values 1e-9: the torque's cosh^2 integrand is the harder one).
     - `radial`: Gauss points in z from c to each edge, used only for a density function
       (constant pieces have exact radial moments). For rho = 200 (1 + 3x + 2y^2 + 0.5 sin 20x)
-      on the paper's 0.2 m triangle and pentagon, 10 (with `along` 16) gives ~1e-12 inside
+      on the paper's 0.2 m triangle and pentagon, 10 (with `along` 16 or more) gives ~1e-12 inside
       and 1e-12 at the switch (8: 1e-9 and 6e-9); a rho that varies faster along the rays
       from c (up to `smooth_switch` radii long) needs more, about two per extra oscillation.
     - `switch`, `smooth_switch`: |c| / body radius beyond which the body-fixed cloud takes
@@ -73,7 +75,7 @@ class CentredRule(AbstractFriction):
       collapsed-Gauss cloud used beyond the switch (subdivisions for a density function).
     """
 
-    along: int = 16
+    along: int = 20
     radial: int = 10
     switch: float = 8.0
     smooth_switch: float = 2.0
@@ -83,11 +85,9 @@ class CentredRule(AbstractFriction):
 
     def __check_init__(self):
         for name in ("along", "radial", "far_order", "far_subdivisions", "smooth_far_subdivisions"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"CentredRule {name} must be an integer >= 1 (got {value!r})")
-        if int(self.far_order) < 2:
-            raise ValueError(f"CentredRule far_order must be >= 2 (got {self.far_order})")
+            value, least = getattr(self, name), 2 if name in ("along", "far_order") else 1
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"CentredRule {name} must be an integer >= {least} (got {value!r})")
         for name in ("switch", "smooth_switch"):
             if not getattr(self, name) > 1:
                 raise ValueError(
@@ -136,18 +136,10 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
     n = jnp.stack([t[:, 1], -t[:, 0]], axis=-1)  # outward for counter-clockwise edges
     x1 = jnp.sum(a * t, axis=-1)
     h = jnp.sum(a * n, axis=-1)
-    floor = _H_FLOOR * l_safe
-    low = jnp.abs(h) < floor
-    hd = jnp.where(low, jnp.where(h < 0, -floor, floor), h)  # the height the rule is laid out at
-    scale = jnp.where(low, h / floor * jnp.where(h < 0, -1.0, 1.0), 1.0)
-    ah = jnp.abs(hd)
-    tau1 = jnp.arcsinh(x1 / ah)
-    tau2 = jnp.arcsinh((x1 + length) / ah)
-    xs, ws = _gauss01(along)
-    tau = tau1[:, None] + (tau2 - tau1)[:, None] * xs[None, :]  # (E, along)
-    wt = (tau2 - tau1)[:, None] * ws[None, :]
-    sigma = ah[:, None] * jnp.sinh(tau)  # along-edge coordinate from the foot of c
-    p = sigma[..., None] * t[:, None, :] + hd[:, None, None] * n[:, None, :]  # (E, along, 2)
+    x2 = x1 + length
+    low = jnp.abs(h) < _H_FLOOR * l_safe
+    sigma, alpha, beta, gamma = _along_edge(x1, x2, h, low, l_safe, along)
+    p = sigma[..., None] * t[:, None, :] + h[:, None, None] * n[:, None, :]  # (E, along, 2): r - c at z = 1
     if body.density_fn is None:
         m1 = 0.5 * body.edge_density[:, None]
         m2 = body.edge_density[:, None] / 3.0
@@ -157,10 +149,45 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
         rho = _density(body, r[..., 0], r[..., 1]) * body.edge_density[:, None, None]
         m1 = jnp.sum(rho * (wz * zs), axis=-1)  # int rho z dz
         m2 = jnp.sum(rho * (wz * zs**2), axis=-1)  # int rho z^2 dz
-    weight = (scale * hd)[:, None] * wt
-    g_int = jnp.sum((weight * m1)[..., None] * p, axis=(0, 1))
-    d_int = jnp.sum(weight * m2 * (sigma**2 + hd[:, None] ** 2))
+    hm1 = h[:, None] * m1
+    g_int = jnp.sum(hm1 * alpha, axis=1) @ t + jnp.sum(hm1 * beta, axis=1) @ n
+    d_int = jnp.sum(h[:, None] * m2 * gamma)
     return g_int, d_int
+
+
+def _along_edge(x1, x2, h, low, l_safe, along: int):
+    """Along-edge nodes sigma (from the foot of c) and weights, (E, along) each, such that
+
+        G_e = h sum_j m1_j (alpha_j t + beta_j n),    D_e = h sum_j m2_j gamma_j,
+
+    m1, m2 the radial moments int rho z dz, int rho z^2 dz at node j. Regular edges: Gauss
+    in t with sigma = |h| sinh t, so alpha = W sigma, beta = W h, gamma = W (sigma^2 + h^2).
+    Edges with |h| below the floor (c on or within 1e-8 L of the edge's line): the sinh range
+    is too long for the cosh^2 of D and its derivative in h, which is all that is left of a
+    collapsing triangle; there p / |p| -> sign(sigma) t, so Gauss in sigma split at the
+    foot gives the O(h) terms and the normal one, h^2 int m1 / |p| dsigma, is taken with the
+    edge's mean m1 (error O(h^2 log h) of m1's variation, below 1e-15 of mu g m).
+    """
+    ah = jnp.where(low, 1.0, jnp.abs(h))  # keeps the unused branch finite
+    tau1, tau2 = jnp.arcsinh(x1 / ah), jnp.arcsinh(x2 / ah)
+    xs, ws = _gauss01(along)
+    tau = tau1[:, None] + (tau2 - tau1)[:, None] * xs
+    wt = (tau2 - tau1)[:, None] * ws
+    s_reg = ah[:, None] * jnp.sinh(tau)
+    # Low edges: Gauss on [x1, s0] and [s0, x2], s0 the foot clipped to the edge.
+    half = along // 2
+    (xa, wa), (xb, wb) = _gauss01(half), _gauss01(along - half)
+    s0 = jnp.clip(0.0, x1, x2)
+    s_low = jnp.concatenate([x1[:, None] + (s0 - x1)[:, None] * xa, s0[:, None] + (x2 - s0)[:, None] * xb], 1)
+    w_low = jnp.concatenate([(s0 - x1)[:, None] * wa, (x2 - s0)[:, None] * wb], 1)
+    hs = jnp.where(h == 0, 1.0, jnp.abs(h))
+    span = jnp.where(h == 0, 0.0, jnp.arcsinh(x2 / hs) - jnp.arcsinh(x1 / hs))  # int dsigma / |p|
+    lw = low[:, None]
+    sigma = jnp.where(lw, s_low, s_reg)
+    alpha = jnp.where(lw, w_low * jnp.sign(s_low), wt * s_reg)
+    beta = jnp.where(lw, w_low * (h * span / l_safe)[:, None], wt * h[:, None])
+    gamma = jnp.where(lw, w_low * jnp.abs(s_low), wt * (s_reg**2 + h[:, None] ** 2))
+    return sigma, alpha, beta, gamma
 
 
 def _density(body, x, y):
