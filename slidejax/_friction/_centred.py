@@ -1,0 +1,198 @@
+"""Exact friction for any density: Gauss quadrature laid out about the instantaneous centre.
+
+About the instantaneous centre of rotation c the unit velocity of the point r is
+sign(w) z x (r - c) / |r - c|, which jumps at c: a node cloud fixed to the body converges
+only like 1/N once c is inside (paper App. B). Here the rule moves with c instead.
+
+With q = r - c, the friction needs G = int rho q / |q| dA and D = int rho |q| dA:
+F = -mu g sign(w) z x G and T = -mu g sign(w) (D + c . G) (eqs. 1-7, r x (z x q) = z (r . q)).
+The body is the signed sum of the triangles (c, a, b) over its boundary edges (a, b), for c
+anywhere (the winding-number identity `EdgeIntegrals` uses). Each triangle is collapsed at c
+(Duffy): q = z p(s), p = a - c + s (b - a), dA = z L h dz ds, with L the edge length and h the
+signed distance of c from the edge's line. The direction p / |p| does not depend on z, and
+along the edge the substitution s = s0 + (h / L) sinh(t) (s0 the foot of the perpendicular)
+gives |p| = h cosh t and dA = h^2 z cosh(t) dz dt, so that the integrands are entire in t:
+
+    G = sum_e h_e int int rho z p(t) dz dt,     D = sum_e h_e int int rho z^2 |p(t)|^2 dz dt.
+
+Fixed-order Gauss-Legendre in t (`along`) and, for a density function, in z (`radial`)
+does the rest; for constant density per region the radial moments are exact (1/2 and 1/3).
+A triangle that collapses (c on or within `_H_FLOOR` L of the edge's line) still has a
+derivative in c (its area grows like h): there the along-edge rule is Gauss in s split at
+the foot instead (`_along_edge`), which gives the value and the derivative at h = 0.
+
+Far from the body (near pure translation) the triangles grow and cancel; there the smooth
+integrand goes to the body-fixed Gauss cloud (`node_sum`), as in `EdgeIntegrals`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._base import AbstractFriction
+from ._common import safe_sqrt
+from ._gauss import node_sum
+
+_H_FLOOR = 1e-8  # |h| / L below which an edge's triangle collapses (`_along_edge`)
+
+
+@functools.cache
+def _gauss01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+class CentredRule(AbstractFriction):
+    """Gauss quadrature about the instantaneous centre: exact friction for any density.
+
+    The default strategy of `Body.polygon`, `Body.regions` and the shapes built on them.
+    It serves constant density, piecewise-constant regions (each fanned with its own rho)
+    and smooth density functions `rho(x, y)` / `rho(x, y, params)`, evaluated at nodes that
+    move with the instantaneous centre. No smoothing: the result is smooth in c.
+
+    **Arguments:**
+    - `along`: Gauss points in t along each boundary edge (>= 2). 20 gives the force and
+      torque of constant pieces to ~1e-14 of mu g m (torque over L = sqrt(I/m)) for c
+      anywhere inside, on or near the boundary, and their derivatives in c to 1e-10 (16:
+      values 1e-13 but torque derivatives 1e-6 with c 1e-8 L from an edge's line; 12:
+      values 1e-9: the torque's cosh^2 integrand is the harder one).
+    - `radial`: Gauss points in z from c to each edge, used only for a density function
+      (constant pieces have exact radial moments). For rho = 200 (1 + 3x + 2y^2 + 0.5 sin 20x)
+      on the paper's 0.2 m triangle and pentagon, 10 (with `along` 16 or more) gives ~1e-12 inside
+      and 1e-12 at the switch (8: 1e-9 and 6e-9); a rho that varies faster along the rays
+      from c (up to `smooth_switch` radii long) needs more, about two per extra oscillation.
+    - `switch`, `smooth_switch`: |c| / body radius beyond which the body-fixed cloud takes
+      over, for constant pieces and for a density function. The fan's triangles grow with
+      |c| and cancel (constant pieces lose ~(|c| / radius)^2 ulps), and along rays that long
+      a density function needs ever more radial points; the cloud's error instead falls
+      with |c|. Where they cross (benchmarks/friction_accuracy.py) both are ~1e-12.
+    - `far_order`, `far_subdivisions`, `smooth_far_subdivisions`: the body-fixed
+      collapsed-Gauss cloud used beyond the switch (subdivisions for a density function).
+    """
+
+    along: int = 20
+    radial: int = 10
+    switch: float = 8.0
+    smooth_switch: float = 2.0
+    far_order: int = 6
+    far_subdivisions: int = 1
+    smooth_far_subdivisions: int = 2
+
+    def __check_init__(self):
+        for name in ("along", "radial", "far_order", "far_subdivisions", "smooth_far_subdivisions"):
+            value, least = getattr(self, name), 2 if name in ("along", "far_order") else 1
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"CentredRule {name} must be an integer >= {least} (got {value!r})")
+        for name in ("switch", "smooth_switch"):
+            if not getattr(self, name) > 1:
+                raise ValueError(
+                    f"CentredRule {name} must be > 1 body radius (got {getattr(self, name)}): the fan "
+                    "is the exact rule wherever the centre is near or inside the body"
+                )
+
+    @property
+    def rule(self) -> tuple[int, int]:
+        return int(self.far_order), int(self.far_subdivisions)
+
+    def node_rule(self, smooth: bool) -> tuple[int, int]:
+        return int(self.far_order), int(self.smooth_far_subdivisions if smooth else self.far_subdivisions)
+
+    def needs_edges(self) -> bool:
+        return True
+
+    def body_frame(self, body, vb: Float[Array, 2], w: Float[Array, ""]):
+        speed2 = vb[0] ** 2 + vb[1] ** 2
+        switch = self.switch if body.density_fn is None else self.smooth_switch
+        far = speed2 >= (switch * body.radius * w) ** 2
+        w_safe = jnp.where(far, 1.0, w)
+        c = jnp.stack([-vb[1], vb[0]]) / w_safe  # v_b + w z x (r - c) = 0 at r = c
+        g_int, d_int = fan_integrals(body, c, int(self.along), int(self.radial))
+        sign = jnp.sign(w_safe)
+        k = -body.mu * body.g
+        f_fan = k * sign * jnp.stack([-g_int[1], g_int[0]])
+        t_fan = k * sign * (d_int + jnp.dot(c, g_int))
+        f_far, t_far = node_sum(body, vb, w)
+        return jnp.where(far, f_far, f_fan), jnp.where(far, t_far, t_fan)
+
+
+def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
+    """G = int rho (r - c)/|r - c| dA and D = int rho |r - c| dA by the fan about c.
+
+    **Arguments:** `body` (its `edges`, `edge_density` and, if any, density function),
+    `c` the body-frame centre, `along` and `radial` the Gauss orders.
+
+    **Returns:** (G (2,), D).
+    """
+    a = body.edges[:, 0, :] - c
+    d = body.edges[:, 1, :] - body.edges[:, 0, :]
+    length = safe_sqrt(jnp.sum(d**2, axis=-1))
+    l_safe = jnp.where(length > 0, length, 1.0)  # padded edges have no length and no density
+    t = d / l_safe[:, None]
+    n = jnp.stack([t[:, 1], -t[:, 0]], axis=-1)  # outward for counter-clockwise edges
+    x1 = jnp.sum(a * t, axis=-1)
+    h = jnp.sum(a * n, axis=-1)
+    x2 = x1 + length
+    low = jnp.abs(h) < _H_FLOOR * l_safe
+    sigma, alpha, beta, gamma = _along_edge(x1, x2, h, low, l_safe, along)
+    p = sigma[..., None] * t[:, None, :] + h[:, None, None] * n[:, None, :]  # (E, along, 2): r - c at z = 1
+    if body.density_fn is None:
+        m1 = 0.5 * body.edge_density[:, None]
+        m2 = body.edge_density[:, None] / 3.0
+    else:
+        zs, wz = _gauss01(radial)
+        r = c + zs[None, None, :, None] * p[:, :, None, :] + body.com  # (E, along, radial, 2), as given
+        rho = _density(body, r[..., 0], r[..., 1]) * body.edge_density[:, None, None]
+        m1 = jnp.sum(rho * (wz * zs), axis=-1)  # int rho z dz
+        m2 = jnp.sum(rho * (wz * zs**2), axis=-1)  # int rho z^2 dz
+    hm1 = h[:, None] * m1
+    g_int = jnp.sum(hm1 * alpha, axis=1) @ t + jnp.sum(hm1 * beta, axis=1) @ n
+    d_int = jnp.sum(h[:, None] * m2 * gamma)
+    return g_int, d_int
+
+
+def _along_edge(x1, x2, h, low, l_safe, along: int):
+    """Along-edge nodes sigma (from the foot of c) and weights, (E, along) each, such that
+
+        G_e = h sum_j m1_j (alpha_j t + beta_j n),    D_e = h sum_j m2_j gamma_j,
+
+    m1, m2 the radial moments int rho z dz, int rho z^2 dz at node j. Regular edges: Gauss
+    in t with sigma = |h| sinh t, so alpha = W sigma, beta = W h, gamma = W (sigma^2 + h^2).
+    Edges with |h| below the floor (c on or within 1e-8 L of the edge's line): the sinh range
+    is too long for the cosh^2 of D and its derivative in h, which is all that is left of a
+    collapsing triangle; there p / |p| -> sign(sigma) t, so Gauss in sigma split at the
+    foot gives the O(h) terms and the normal one, h^2 int m1 / |p| dsigma, is taken with the
+    edge's mean m1 (error O(h^2 log h) of m1's variation, below 1e-15 of mu g m).
+    """
+    ah = jnp.where(low, 1.0, jnp.abs(h))  # keeps the unused branch finite
+    tau1, tau2 = jnp.arcsinh(x1 / ah), jnp.arcsinh(x2 / ah)
+    xs, ws = _gauss01(along)
+    tau = tau1[:, None] + (tau2 - tau1)[:, None] * xs
+    wt = (tau2 - tau1)[:, None] * ws
+    s_reg = ah[:, None] * jnp.sinh(tau)
+    # Low edges: Gauss on [x1, s0] and [s0, x2], s0 the foot clipped to the edge.
+    half = along // 2
+    (xa, wa), (xb, wb) = _gauss01(half), _gauss01(along - half)
+    s0 = jnp.clip(0.0, x1, x2)
+    s_low = jnp.concatenate([x1[:, None] + (s0 - x1)[:, None] * xa, s0[:, None] + (x2 - s0)[:, None] * xb], 1)
+    w_low = jnp.concatenate([(s0 - x1)[:, None] * wa, (x2 - s0)[:, None] * wb], 1)
+    hs = jnp.where(h == 0, 1.0, jnp.abs(h))
+    span = jnp.where(h == 0, 0.0, jnp.arcsinh(x2 / hs) - jnp.arcsinh(x1 / hs))  # int dsigma / |p|
+    lw = low[:, None]
+    sigma = jnp.where(lw, s_low, s_reg)
+    alpha = jnp.where(lw, w_low * jnp.sign(s_low), wt * s_reg)
+    beta = jnp.where(lw, w_low * (h * span / l_safe)[:, None], wt * h[:, None])
+    gamma = jnp.where(lw, w_low * jnp.abs(s_low), wt * (s_reg**2 + h[:, None] ** 2))
+    return sigma, alpha, beta, gamma
+
+
+def _density(body, x, y):
+    if body.density_params is None:
+        rho = body.density_fn(x, y)
+    else:
+        rho = body.density_fn(x, y, body.density_params)
+    return jnp.broadcast_to(jnp.asarray(rho, dtype=x.dtype), x.shape)
