@@ -16,6 +16,7 @@ from ._dynamics import Trajectory as Trajectory  # noqa: E402
 from ._dynamics import simulate as simulate  # noqa: E402
 from ._friction import EdgeIntegrals as EdgeIntegrals  # noqa: E402
 from ._friction import GaussQuadrature as GaussQuadrature  # noqa: E402
+from ._friction import LimitSurface as LimitSurface  # noqa: E402
 from ._friction import PointSupports as PointSupports  # noqa: E402
 from ._friction import friction as friction  # noqa: E402
 from ._identify import IdentifyResult as IdentifyResult  # noqa: E402

@@ -8,6 +8,7 @@ right-hand side of the ODE is a few vectorised reductions.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -18,7 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import _geometry as geo
-from ._friction import EdgeIntegrals, GaussQuadrature, PointSupports
+from ._friction import AbstractFriction, EdgeIntegrals, GaussQuadrature, LimitSurface, PointSupports
 from ._quadrature import triangle_rule
 
 
@@ -276,6 +277,16 @@ class Body(eqx.Module):
             density_fn=self.density_fn,
             density_params=self.density_params if density_params is None else density_params,
         )
+
+    def with_friction(self, friction) -> Body:
+        """This body (shape, density, mu, g, mass properties) with another friction strategy,
+        e.g. a fitted limit surface: `body.with_friction(LimitSurface.fit(body, "quartic"))`."""
+        if not isinstance(friction, AbstractFriction):
+            raise ValueError(f"friction must be a friction strategy (AbstractFriction), got {friction!r}")
+        # A limit surface reads only mu, g, mass and inertia: keep every precomputed array.
+        if isinstance(self.friction, PointSupports) or isinstance(friction, LimitSurface):
+            return dataclasses.replace(self, friction=friction)
+        return dataclasses.replace(self, friction=friction).replace()  # rebuild what it precomputes
 
     def _replace_points(self, mu, g, region_density, density_params) -> Body:
         if region_density is not None or density_params is not None:

@@ -17,3 +17,4 @@ from ._gauss import GaussQuadrature as GaussQuadrature
 from ._gauss import node_sum as node_sum
 from ._supports import PointSupports as PointSupports
 from ._world import friction as friction
+from ._limit_surface import LimitSurface as LimitSurface
