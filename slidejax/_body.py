@@ -20,6 +20,7 @@ from jaxtyping import Array, Float, Int
 
 from . import _geometry as geo
 from ._friction import AbstractFriction, EdgeIntegrals, GaussQuadrature, LimitSurface, PointSupports
+from ._grid import grid
 from ._quadrature import triangle_rule
 
 
@@ -115,6 +116,12 @@ class Body(eqx.Module):
         if isinstance(regions, (str, bytes)) or len(regions) == 0:
             raise ValueError("regions must be a non-empty list of (vertices, density) pairs")
         return cls._build(regions, mu, g, friction, None, None)
+
+    @classmethod
+    def grid(cls, outline_or_size, nx: int, ny: int, densities=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+        """nx x ny cells of constant density over a `(w, h)` rectangle or a polygon outline, one
+        region each (`_grid.grid`); `region_density` holds the cells' densities, row by row."""
+        return grid(cls, outline_or_size, nx, ny, densities, mu, g, friction)
 
     # ------------------------------------------------------------------ standard shapes
     @classmethod
