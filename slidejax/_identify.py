@@ -1,7 +1,9 @@
 """System identification: fit mu and the density distribution to observed slides.
 
-Each trial is an initial velocity (and start pose) with the pose where the body came to rest.
-The fit minimises the mean squared final-pose error through the differentiable simulator.
+Each trial is an initial velocity (and start pose) with what was observed of its slide: the
+pose where the body came to rest, or poses at given times (`_trajectory_fit.py`). The fit
+minimises the mean squared pose error over the observations through the differentiable
+simulator, then reports which parameters the data determine (`_identifiability.py`).
 
 Identifiability. The friction force is mu g int rho v/|v| dA and the inertia is int rho dA
 (eqs. 1-9), so multiplying every density by one constant changes neither the accelerations
@@ -31,17 +33,10 @@ import optax
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from ._dynamics import SolverSettings, simulate
-from ._least_squares import (
-    as_float_array,
-    check_optimizer,
-    default_optimizer,
-    descend,
-    evaluate,
-    levenberg_marquardt,
-    optx_refine,
-)
-from ._residuals import rotation
+from . import _least_squares as lsq
+from ._dynamics import SolverSettings
+from ._identifiability import Identifiability, identifiability
+from ._trajectory_fit import Observations, observations, predict
 
 PARAMS = ("mu", "region_density", "density_params")
 FRAMES = ("com", "as_given")
@@ -51,10 +46,12 @@ class IdentifyResult(eqx.Module):
     """Result of `identify`.
 
     **Fields:** `body` (the fitted `Body`), `params` (dict name -> fitted value; densities
-    rescaled to the starting body's total mass), `loss` (mean squared final-pose error before
-    each optax step, then after each accepted Levenberg-Marquardt step), `final_loss`,
-    `refine_iterations`, `final_poses` (K, 3) predicted at the fit and `status` (K,)
-    `SimulationStatus` codes of those simulations.
+    rescaled to the given `mass` or the starting body's; NaN where `identifiability` says
+    the data do not determine a value), `loss` (mean squared pose error per observation
+    before each optax step, then after each accepted Levenberg-Marquardt step),
+    `final_loss`, `refine_iterations`, `poses` (K, n, 3) predicted at the observations,
+    `final_poses` (K, 3) those at each trial's last observation (the rest pose when only
+    that was observed), `status` (K,) `SimulationStatus` codes, and `identifiability`.
     """
 
     body: Any
@@ -64,6 +61,8 @@ class IdentifyResult(eqx.Module):
     refine_iterations: int
     final_poses: Float[Array, "k 3"]
     status: Int[Array, " k"]
+    poses: Float[Array, "k n 3"]
+    identifiability: Identifiability
 
 
 class _Layout(eqx.Module):
@@ -109,42 +108,11 @@ def _body_of(theta, body, layout: _Layout):
     return body.replace(**kw)
 
 
-def com_frame(offset, start, velocity):
-    """Start pose and velocity of a reference point -> the COM's (what `simulate` takes).
-
-    `offset` is the COM minus the reference point, in the body's orientation-free frame
-    (the as-given frame axes): zero for the COM frame, `body.com` for the as-given origin.
-    """
-    c = rotation(start[2]) @ offset
-    spin = velocity[2] * jnp.stack([-c[1], c[0]])  # w z x c
-    return start.at[:2].add(c), velocity.at[:2].add(spin)
-
-
-def reference_pose(offset, pose):
-    """COM pose -> pose of the reference point: point = COM - R(theta) offset."""
-    return pose.at[:2].add(-(rotation(pose[2]) @ offset))
-
-
-def predict(body, velocities, starts, as_given, settings: SolverSettings, adjoint):
-    """Final poses (K, 3) and statuses of K slides; `as_given` 1.0: as-given frame, 0.0: COM.
-
-    The frame is a traced number, not a static switch, so both frames share one compilation.
-    """
-    offset = as_given * body.com
-
-    def one(v, s):
-        s, v = com_frame(offset, s, v)
-        traj = simulate(body, v, s, settings=settings, adjoint=adjoint)
-        return reference_pose(offset, traj.final_pose), traj.status
-
-    return jax.vmap(one)(velocities, starts)
-
-
 class _Problem(eqx.Module):
     body: Any
     velocities: Float[Array, "k 3"]
     starts: Float[Array, "k 3"]
-    observed: Float[Array, "k 3"]
+    observed: Observations
     weights: Float[Array, 3]
     as_given: Float[Array, ""]
     layout: _Layout
@@ -152,10 +120,11 @@ class _Problem(eqx.Module):
 
     def residual(self, theta):
         body = _body_of(theta, self.body, self.layout)
+        obs = self.observed
         pose, status = predict(
-            body, self.velocities, self.starts, self.as_given, self.settings, diffrax.ForwardMode()
+            body, self.velocities, self.starts, obs.times, self.as_given, self.settings, diffrax.ForwardMode()
         )
-        r = ((pose - self.observed) * self.weights).reshape(-1)
+        r = ((pose - obs.poses) * self.weights * obs.mask[..., None]).reshape(-1)
         return r, (r, pose, status)
 
 
@@ -179,26 +148,33 @@ def _check_params(params, body) -> tuple[str, ...]:
 def identify(
     body,
     velocities: Float[Array, "k 3"],
-    final_poses: Float[Array, "k 3"],
+    observations_=None,
     params=("mu",),
     optimizer: optax.GradientTransformation | None = None,
     steps: int = 300,
     starts=None,
     *,
+    final_poses=None,
     refine: bool | optx.AbstractLeastSquaresSolver = True,
     refine_steps: int = 30,
     frame: str = "com",
     angle_weight: float = 1.0,
     learning_rate: float = 0.05,
+    mass: float | None = None,
+    rank_tol: float = 1e-6,
     settings: SolverSettings = SolverSettings(),
 ) -> IdentifyResult:
     """Fit mu and/or the density distribution of `body` to K observed slides.
 
     **Arguments:**
-    - `body`: the starting `Body` (its mu and densities are the initial estimates).
-    - `velocities`: (K, 3) initial velocities (Xd, Yd, w); `final_poses`: (K, 3) rest poses.
-    - `params`: names to fit, from `"mu"`, `"region_density"` (a `Body.regions` body; ratios
-      only, first region held, result scaled to the starting total mass) and
+    - `body`: the starting `Body` (its mu and densities are the initial estimates); for
+      a grid of cells, `Body.grid(...)`.
+    - `velocities`: (K, 3) initial velocities (Xd, Yd, w).
+    - observations (third argument): (K, 3) rest poses, or K pairs (times (n_k,),
+      poses (n_k, 3)) of poses observed along each slide (s since the start; poses after
+      the stop are the rest pose). `final_poses=`: the rest poses, by their old name.
+    - `params`: names to fit, from `"mu"`, `"region_density"` (a `Body.regions` or
+      `Body.grid` body; ratios only, first region held, result scaled to `mass`) and
       `"density_params"` (of `Body.polygon(verts, density=fn(x, y, p), density_params=p0)`,
       fitted as given, unconstrained).
     - `optimizer`: any `optax.GradientTransformation` on theta = (log mu, log density
@@ -208,101 +184,131 @@ def identify(
     - `refine`: `True`: finish with up to `refine_steps` Levenberg-Marquardt iterations on
       the residual vector (Gauss-Newton near the optimum: quadratic convergence on exact
       data), reusing the compiled evaluation; an optimistix least-squares solver such as
-      `optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10)` or `optx.GaussNewton(...)`: run
-      `optx.least_squares` with it instead (one more compilation); `False`: optax only.
+      `optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10)`: run `optx.least_squares` with it
+      instead (one more compilation); `False`: optax only.
     - `frame`: `"com"`: poses and velocities of the COM frame, as `simulate` uses them;
       `"as_given"`: of the as-given (vertex) frame, the physical choice when the density is
       fitted, because the COM moves with it.
-    - `angle_weight`: loss = mean_k [dX^2 + dY^2 + (angle_weight dtheta)^2], metres and
-      radians (angle_weight in m/rad).
+    - `angle_weight`: loss = mean over observed poses of dX^2 + dY^2 + (angle_weight
+      dtheta)^2, metres and radians (angle_weight in m/rad).
+    - `mass`: the weighed total mass (kg) that fixes the densities' scale (default: the
+      starting body's); `rank_tol`: relative singular value below which a direction of
+      the log-parameters counts as undetermined.
 
-    **Returns:** an `IdentifyResult`; `result.params["mu"]`, `result.body`.
+    **Returns:** an `IdentifyResult`; `result.params["mu"]`, `result.body`,
+    `print(result.identifiability.describe())`.
 
     Example:
-    >>> fit = slidejax.identify(body.replace(mu=0.3), velocities, final_poses)
-    >>> fit.params["mu"]
+    >>> fit = slidejax.identify(body.replace(mu=0.3), velocities, [(ts, poses), ...])
+    >>> fit.params["mu"], fit.identifiability.rank
     """
     names = _check_params(params, body)
-    v = as_float_array("velocities", velocities, "(K, 3)", lambda a: a.ndim == 2 and a.shape[1] == 3)
+    v = lsq.as_float_array("velocities", velocities, "(K, 3)", lambda a: a.ndim == 2 and a.shape[1] == 3)
     k = v.shape[0]
-    obs = as_float_array(
-        "final_poses", final_poses, f"({k}, 3) like velocities", lambda a: a.shape == v.shape
-    )
+    if (observations_ is None) == (final_poses is None):
+        raise ValueError("give the observations (rest poses or (times, poses) per trial) once")
+    given = "observations" if final_poses is None else "final_poses"
+    obs = observations(final_poses if observations_ is None else observations_, k, given)
     if starts is None:
         s = np.zeros_like(v)
     else:
-        s = as_float_array("starts", starts, f"(3,) or ({k}, 3)", lambda a: a.shape in ((3,), (k, 3)))
+        s = lsq.as_float_array("starts", starts, f"(3,) or ({k}, 3)", lambda a: a.shape in ((3,), (k, 3)))
         s = np.broadcast_to(s, v.shape)
     if k == 0:
         raise ValueError("give at least one trial (velocities has 0 rows)")
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
-    if int(steps) < 0 or int(refine_steps) < 0:
-        raise ValueError(f"steps and refine_steps must be >= 0, got {steps} and {refine_steps}")
-    if not np.isfinite(angle_weight) or angle_weight < 0:
-        raise ValueError(f"angle_weight must be finite and >= 0 (m/rad), got {angle_weight}")
+    optimizer = lsq.fit_settings(steps, refine_steps, angle_weight, optimizer, learning_rate)
     if not (isinstance(refine, bool) or isinstance(refine, optx.AbstractLeastSquaresSolver)):
         raise ValueError(f"refine must be True, False or an optimistix least-squares solver, got {refine!r}")
-    optimizer = default_optimizer(int(steps), float(learning_rate)) if optimizer is None else optimizer
-    check_optimizer(optimizer)
+    if mass is not None and not (np.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass must be finite and > 0 (kg), got {mass!r}")
 
     layout = _layout(body)
     free = np.zeros(layout.size, dtype=bool)
     free[0] = "mu" in names
     free[1 : layout.n_regions] = "region_density" in names
     free[layout.n_regions :] = "density_params" in names
-    if free.sum() > 3 * k:
-        raise ValueError(f"{free.sum()} parameters but only {3 * k} residuals; add trials")
+    n_obs = obs.count
+    if free.sum() > 3 * n_obs:
+        raise ValueError(f"{free.sum()} parameters but only {3 * n_obs} residuals; add trials")
     problem = _Problem(
         body,
         jnp.asarray(v),
         jnp.asarray(s),
-        jnp.asarray(obs),
+        obs,
         jnp.array([1.0, 1.0, angle_weight]),
         jnp.asarray(float(frame == "as_given")),
         layout,
         settings,
     )
-    evaluate_at = functools.partial(evaluate, problem=problem)
+    evaluate_at = functools.partial(lsq.evaluate, problem=problem)
     theta = _theta0(body, layout)
-    (_, theta, out), history = descend(evaluate_at, theta, free, optimizer, int(steps), k)
+    (_, theta, out), history = lsq.descend(evaluate_at, theta, free, optimizer, int(steps), n_obs)
     if out is None:
         raise ValueError("every simulation failed at the starting parameters; check the body and data")
     iterations = 0
     if isinstance(refine, optx.AbstractLeastSquaresSolver) and refine_steps > 0:
-        new, iterations = optx_refine(
+        new, iterations = lsq.optx_refine(
             jnp.asarray(theta), tuple(np.flatnonzero(free)), problem, refine, int(refine_steps)
         )
         new_out = evaluate_at(np.asarray(new))
         if float(np.sum(np.asarray(new_out[0]) ** 2)) <= float(np.sum(np.asarray(out[0]) ** 2)):
             theta, out = np.asarray(new), new_out
-        history.append(float(np.sum(np.asarray(out[0]) ** 2)) / k)
+        history.append(float(np.sum(np.asarray(out[0]) ** 2)) / n_obs)
     elif refine is True and refine_steps > 0:
-        theta, out, iterations, more = levenberg_marquardt(
-            evaluate_at, theta, out, free, int(refine_steps), k
+        theta, out, iterations, more = lsq.levenberg_marquardt(
+            evaluate_at, theta, out, free, int(refine_steps), n_obs
         )
         history += more
+    report = identifiability(np.asarray(out[1])[:, free], out[0], _names(layout)[free], rank_tol)
+    fit = _Fit(theta, out, np.asarray(history), n_obs, iterations, report, obs)
+    return _result(body, layout, names, fit, body.mass if mass is None else mass)
 
-    return _result(body, theta, layout, names, out, np.asarray(history), k, iterations)
+
+class _Fit(eqx.Module):
+    theta: Any
+    out: Any
+    history: Any
+    n_obs: int
+    iterations: int
+    report: Identifiability
+    obs: Observations
 
 
-def _result(body, theta, layout, names, out, history, k, iterations) -> IdentifyResult:
-    r, _, pose, status = out
-    fitted = _body_of(jnp.asarray(theta), body, layout)
+def _names(layout: _Layout) -> np.ndarray:
+    names = ["log mu"] + [f"log rho[{i}]/rho[0]" for i in range(1, layout.n_regions)]
+    names += [f"density_params[{i}]" for i in range(layout.size - layout.n_regions)]
+    return np.array(names, dtype=object)
+
+
+def _result(body, layout, names, fit: _Fit, mass) -> IdentifyResult:
+    r, _, pose, status = fit.out
+    fitted = _body_of(jnp.asarray(fit.theta), body, layout)
     if layout.n_regions > 1:
-        # Scale is not identifiable (module docstring): report it at the starting total mass.
-        fitted = fitted.replace(region_density=fitted.region_density * (body.mass / fitted.mass))
+        # Scale is not identifiable (module docstring): report it at the given total mass.
+        fitted = fitted.replace(region_density=fitted.region_density * (mass / fitted.mass))
+    # NaN where the data leave a parameter undetermined, rather than the optimiser's pick.
+    known = np.ones(layout.size, dtype=bool)
+    free_names = list(fit.report.names)
+    for i, name in enumerate(_names(layout)):
+        if name in free_names:
+            known[i] = bool(fit.report.determined[free_names.index(name)])
+    rho_known = np.concatenate([[known[1 : layout.n_regions].all() or layout.n_regions == 1], known[1 : layout.n_regions]])
     values = {
-        "mu": fitted.mu,
-        "region_density": fitted.region_density,
+        "mu": jnp.where(known[0], fitted.mu, jnp.nan),
+        "region_density": jnp.where(jnp.asarray(rho_known), fitted.region_density, jnp.nan),
         "density_params": fitted.density_params,
     }
+    last = jnp.asarray(np.sum(np.asarray(fit.obs.mask), axis=1).astype(int) - 1)
     return IdentifyResult(
         body=fitted,
         params={n: values[n] for n in names},
-        loss=jnp.asarray(history),
-        final_loss=jnp.asarray(float(np.sum(np.asarray(r) ** 2)) / k),
-        refine_iterations=int(iterations),
-        final_poses=pose,
+        loss=jnp.asarray(fit.history),
+        final_loss=jnp.asarray(float(np.sum(np.asarray(r) ** 2)) / fit.n_obs),
+        refine_iterations=int(fit.iterations),
+        final_poses=jnp.take_along_axis(pose, last[:, None, None], axis=1)[:, 0],
         status=status,
+        poses=pose,
+        identifiability=fit.report,
     )

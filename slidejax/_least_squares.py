@@ -147,6 +147,17 @@ def as_float_array(name, value, shape_text, ndim_ok) -> np.ndarray:
     return arr
 
 
+def fit_settings(steps, refine_steps, angle_weight, optimizer, learning_rate) -> optax.GradientTransformation:
+    """Check the settings `identify` and `plan_robust` share; returns the optimizer to use."""
+    if int(steps) < 0 or int(refine_steps) < 0:
+        raise ValueError(f"steps and refine_steps must be >= 0, got {steps} and {refine_steps}")
+    if not np.isfinite(angle_weight) or angle_weight < 0:
+        raise ValueError(f"angle_weight must be finite and >= 0 (m/rad), got {angle_weight}")
+    optimizer = default_optimizer(int(steps), float(learning_rate)) if optimizer is None else optimizer
+    check_optimizer(optimizer)
+    return optimizer
+
+
 def check_optimizer(optimizer):
     if not (hasattr(optimizer, "init") and hasattr(optimizer, "update")):
         raise ValueError(

@@ -25,14 +25,7 @@ import optax
 from jaxtyping import Array, Float
 
 from ._dynamics import SolverSettings, simulate
-from ._least_squares import (
-    as_float_array,
-    check_optimizer,
-    default_optimizer,
-    descend,
-    evaluate,
-    levenberg_marquardt,
-)
+from . import _least_squares as lsq
 from ._planner import Plan, _check_pose, plan
 
 
@@ -87,7 +80,7 @@ class _Objective(eqx.Module):
 
 def _noise_factor(velocity_noise) -> np.ndarray:
     """L with L L^T = covariance, from a (3,) standard deviation or a (3, 3) covariance."""
-    arr = as_float_array(
+    arr = lsq.as_float_array(
         "velocity_noise", velocity_noise, "(3,) std or (3, 3) cov", lambda a: a.shape in ((3,), (3, 3))
     )
     if arr.shape == (3,):
@@ -148,7 +141,7 @@ def plan_robust(
     if mu_samples is None:
         mus = np.asarray([float(body.mu)])
     else:
-        mus = as_float_array("mu_samples", mu_samples, "(M,)", lambda a: a.ndim == 1 and a.size > 0)
+        mus = lsq.as_float_array("mu_samples", mu_samples, "(M,)", lambda a: a.ndim == 1 and a.size > 0)
         if np.any(mus <= 0):
             raise ValueError(f"mu_samples must all be > 0, got min {mus.min()}")
     if velocity_noise is None:
@@ -163,12 +156,7 @@ def plan_robust(
             eps = np.asarray(jax.random.normal(key, (int(n_noise), 3), dtype=jnp.float64)) @ factor.T
         except (TypeError, ValueError):
             raise ValueError(f"key must be a jax.random.key(...) or an int seed, got {key!r}") from None
-    if int(steps) < 0 or int(refine_steps) < 0:
-        raise ValueError(f"steps and refine_steps must be >= 0, got {steps} and {refine_steps}")
-    if not np.isfinite(angle_weight) or angle_weight < 0:
-        raise ValueError(f"angle_weight must be finite and >= 0 (m/rad), got {angle_weight}")
-    optimizer = default_optimizer(int(steps), float(learning_rate)) if optimizer is None else optimizer
-    check_optimizer(optimizer)
+    optimizer = lsq.fit_settings(steps, refine_steps, angle_weight, optimizer, learning_rate)
     if nominal is None:
         nominal = plan(body, goal, start, settings=settings)
     elif not isinstance(nominal, Plan):
@@ -184,15 +172,15 @@ def plan_robust(
         jnp.array([1.0, 1.0, angle_weight]),
         settings,
     )
-    evaluate_at = functools.partial(evaluate, problem=objective)
+    evaluate_at = functools.partial(lsq.evaluate, problem=objective)
     v0 = np.asarray(nominal.velocity, dtype=np.float64)
     free = np.ones(3, dtype=bool)
     out0 = evaluate_at(v0)
-    (_, v, out), history = descend(evaluate_at, v0, free, optimizer, int(steps), m * n, first=out0)
+    (_, v, out), history = lsq.descend(evaluate_at, v0, free, optimizer, int(steps), m * n, first=out0)
     if out is None:  # every evaluation non-finite: nothing to improve on
         v, out = v0, out0
     if refine and refine_steps > 0:
-        v, out, _, more = levenberg_marquardt(evaluate_at, v, out, free, int(refine_steps), m * n)
+        v, out, _, more = lsq.levenberg_marquardt(evaluate_at, v, out, free, int(refine_steps), m * n)
         history += more
     error = float(np.sum(np.asarray(out[0]) ** 2)) / (m * n)
     error0 = float(np.sum(np.asarray(out0[0]) ** 2)) / (m * n)
