@@ -258,7 +258,7 @@ def identify(
         history.append(float(np.sum(np.asarray(out[0]) ** 2)) / n_obs)
     elif refine is True and refine_steps > 0:
         theta, out, iterations, more = lsq.levenberg_marquardt(
-            evaluate_at, theta, out, free, int(refine_steps), n_obs
+            evaluate_at, theta, out, free, int(refine_steps), n_obs, max_step=0.5
         )
         history += more
     report = identifiability(np.asarray(out[1])[:, free], out[0], _names(layout)[free], rank_tol)

@@ -67,12 +67,14 @@ def descend(evaluate, theta, free, optimizer, steps, scale, first=None):
     return best, history
 
 
-def levenberg_marquardt(evaluate, theta, out, free, steps, scale, xtol=1e-10, ftol=1e-14):
+def levenberg_marquardt(evaluate, theta, out, free, steps, scale, xtol=1e-10, ftol=1e-14, max_step=np.inf):
     """Levenberg-Marquardt on the residual vector, free entries of theta only.
 
     Step (J^T J + lam diag(J^T J)) d = -J^T r (Marquardt's scaling, so the damping is
     invariant to the units of each parameter); lam shrinks on success and grows on failure.
     Reuses the compiled `evaluate` of the optax phase, so the refinement costs no compile.
+    `max_step` caps max |step| (a trust region: for log-parameters, 0.5 is a factor 1.65),
+    so that a far start does not jump into a basin where a density collapses to zero.
     Returns (theta, evaluation, iterations, losses of the accepted steps).
     """
     lam, losses, iterations = 1e-3, [], 0
@@ -88,6 +90,7 @@ def levenberg_marquardt(evaluate, theta, out, free, steps, scale, xtol=1e-10, ft
             step = np.linalg.solve(a + lam * np.diag(d), -g)
         except np.linalg.LinAlgError:
             step = np.linalg.lstsq(a + lam * np.diag(d), -g, rcond=None)[0]
+        step = step * min(1.0, max_step / max(np.max(np.abs(step)), 1e-300))
         trial = theta.copy()
         trial[free] += step
         new = evaluate(trial)

@@ -150,3 +150,102 @@ def test_unidentifiable_requests_are_refused():
         sj.identify(one_region, np.ones((2, 3)), np.ones((2, 3)), params=("region_density",))
     with pytest.raises(ValueError, match="density_params"):
         sj.identify(one_region, np.ones((2, 3)), np.ones((2, 3)), params=("density_params",))
+
+
+# ---------------------------------------------------------------- grids and trajectories
+GRID_RHO = np.array([[120.0, 200.0, 160.0], [260.0, 180.0, 300.0], [140.0, 220.0, 240.0]])
+TIMES = np.arange(0.0, 0.4, 0.01)  # 100 Hz, past every stop (the last samples are the rest pose)
+
+
+@pytest.fixture(scope="module")
+def grid_truth():
+    return sj.Body.grid((0.2, 0.2), 3, 3, GRID_RHO, MU, G, friction=sj.EdgeIntegrals(fallback_order=3))
+
+
+@pytest.fixture(scope="module")
+def grid_trials(grid_truth):
+    rng = np.random.default_rng(1)
+    velocities = np.c_[rng.uniform(0.5, 1.5, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(-12.0, 12.0, 6)]
+    # Observations made with `simulate` directly, as-given frame converted here in numpy.
+    com = np.asarray(grid_truth.com)
+    trials = []
+    for v in velocities:
+        c0 = com  # start at the origin, angle 0: the COM sits at `com`
+        traj = sj.simulate(grid_truth, v + [-v[2] * c0[1], v[2] * c0[0], 0.0], [*c0, 0.0], ts=TIMES)
+        s = np.asarray(traj.states)
+        poses = s[:, :3] - np.c_[np.einsum("nij,j->ni", np.stack([_rot(a) for a in s[:, 2]]), com), np.zeros(len(s))]
+        trials.append((TIMES, poses))
+    return velocities, trials
+
+
+def test_grid_and_mu_from_trajectories(grid_truth, grid_trials):
+    velocities, trials = grid_trials
+    # The guess differs from the truth by up to +-20 % per cell and 10 % in mu.
+    factors = np.exp(np.random.default_rng(2).uniform(-0.2, 0.2, 9))
+    guess = grid_truth.replace(mu=0.45, region_density=jnp.asarray(GRID_RHO.reshape(-1) * factors))
+    fit = sj.identify(
+        guess, velocities, trials, params=("mu", "region_density"), steps=0, frame="as_given",
+        mass=float(grid_truth.mass),
+    )
+    report = fit.identifiability
+    assert report.identifiable and report.rank == 9 and np.isfinite(report.condition)
+    np.testing.assert_allclose(fit.params["region_density"], GRID_RHO.reshape(-1), rtol=1e-6)
+    assert float(fit.params["mu"]) == pytest.approx(MU, rel=1e-6)
+    np.testing.assert_allclose(fit.poses, np.stack([p for _, p in trials]), atol=1e-7)
+    np.testing.assert_allclose(fit.final_poses, np.stack([p[-1] for _, p in trials]), atol=1e-7)
+
+
+def test_trajectories_determine_more_than_rest_poses(grid_truth, grid_trials):
+    velocities, trials = grid_trials
+    args = dict(params=("mu", "region_density"), steps=0, refine=False, frame="as_given")
+    traj = sj.identify(grid_truth, velocities, trials, **args).identifiability
+    rest = sj.identify(grid_truth, velocities, np.stack([p[-1] for _, p in trials]), **args).identifiability
+    # The trajectories' residuals contain the rest poses' rows (every slide has stopped by
+    # the last sample), so J_traj^T J_traj >= J_rest^T J_rest: no direction is less determined.
+    assert traj.singular_values[-1] >= rest.singular_values[-1]
+    assert traj.singular_values[-1] > 2 * rest.singular_values[-1]
+    assert np.all(traj.standard_error < 1e-9)  # noise-free: the residual is ~0 at the truth
+
+
+def test_pure_translations_determine_only_mu(grid_truth, grid_trials):
+    # Sliding without spin, friction is mu m g against the motion whatever the density,
+    # and the COM moves in a straight line: only mu is determined, no density ratio.
+    velocities, trials = grid_trials
+    velocities = velocities * [1.0, 1.0, 0.0]
+    observed = [(t, p) for t, p in zip(TIMES[None].repeat(6, 0), _translations(grid_truth, velocities))]
+    guess = grid_truth.replace(mu=0.45)
+    fit = sj.identify(guess, velocities, observed, params=("mu", "region_density"), steps=0)
+    report = fit.identifiability
+    assert report.rank == 1 and report.undetermined.shape == (8, 9)
+    assert report.determined[0] and not report.determined[1:].any()
+    np.testing.assert_allclose(np.asarray(report.undetermined)[:, 0], 0.0, atol=1e-9)
+    assert float(fit.params["mu"]) == pytest.approx(MU, rel=1e-6)
+    assert np.all(np.isnan(fit.params["region_density"]))  # not an arbitrary answer
+    assert "undetermined" in report.describe()
+
+
+def _translations(body, velocities):
+    """Closed form: the COM decelerates at mu g along a straight line, then rests."""
+    out = []
+    for v in velocities:
+        speed = np.hypot(v[0], v[1])
+        t = np.minimum(TIMES, speed / (MU * G))
+        d = speed * t - 0.5 * MU * G * t**2
+        out.append(np.c_[d * v[0] / speed, d * v[1] / speed, np.zeros_like(d)])
+    return out
+
+
+def test_bad_observations(truth):
+    v = np.ones((2, 3))
+    for obs, match in [
+        ([(TIMES, np.zeros((len(TIMES), 3)))], "2 \\(times, poses\\) pairs"),
+        ([(TIMES, np.zeros((3, 3)))] * 2, "observations\\[0\\]: times"),
+        ([(TIMES[::-1], np.zeros((len(TIMES), 3)))] * 2, "non-decreasing"),
+        ([(TIMES, np.full((len(TIMES), 3), np.nan))] * 2, "finite"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            sj.identify(truth, v, obs)
+    with pytest.raises(ValueError, match="once"):
+        sj.identify(truth, v, np.zeros((2, 3)), final_poses=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="mass must be"):
+        sj.identify(truth, v, np.zeros((2, 3)), mass=-1.0)
