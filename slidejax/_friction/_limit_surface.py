@@ -76,18 +76,28 @@ def _newton_step(b, y, t):
     by, q = _quartic_terms(b, y)
     grad = 4.0 * jnp.einsum("k,ki->i", q, by) - t
     hess = 4.0 * (jnp.einsum("k,kij->ij", q, b) + 2.0 * jnp.einsum("ki,kj->ij", by, by))
-    step = -jnp.linalg.solve(hess, grad)
+    step = -_solve3(hess, grad)
     return step, -jnp.dot(step, grad)
 
 
-def quartic_wrench(b: Float[Array, "k 3 3"], t: Float[Array, 3], steps: int = 16) -> Float[Array, 3]:
+def _solve3(a, b):
+    """a^-1 b for a symmetric positive-definite 3x3, by the adjugate: a few multiplies,
+    where a pivoted LU inside the ODE's vmapped while loops costs far more on CPU."""
+    c0 = jnp.cross(a[1], a[2])
+    c1 = jnp.cross(a[2], a[0])
+    c2 = jnp.cross(a[0], a[1])
+    det = jnp.dot(a[0], c0)
+    return (c0 * b[0] + c1 * b[1] + c2 * b[2]) / det
+
+
+def quartic_wrench(b: Float[Array, "k 3 3"], t: Float[Array, 3], steps: int = 8) -> Float[Array, 3]:
     """Wrench u on {H(u) = 1} with normal along t (module docstring); 0 at t = 0."""
     that, moving = _unit(t)
     bs = jax.lax.stop_gradient(b)
     ts = jax.lax.stop_gradient(that)
     # Start on the ray of the quadratic surface sum_k B_k, at the best scale along it:
     # min_s s^4 H(d) - s t.d  ->  s = (t.d / (4 H(d)))^(1/3).
-    d = jnp.linalg.solve(jnp.sum(bs, axis=0), ts)
+    d = _solve3(jnp.sum(bs, axis=0), ts)
     y0 = d * jnp.cbrt(jnp.dot(ts, d) / (4.0 * quartic_value(bs, d)))
 
     def body(_, y):
@@ -116,7 +126,7 @@ class LimitSurface(AbstractFriction):
 
     kind: str = "ellipsoid"
     coefficients: tuple = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
-    newton_steps: int = 16
+    newton_steps: int = 8
     fit_error: tuple = (float("nan"), float("nan"))
 
     def __check_init__(self):
