@@ -39,8 +39,10 @@ MODELS = ("exact", "ellipsoid", "quartic")
 
 def bodies() -> dict:
     exact = sj.EdgeIntegrals()
-    out = {n: sj.load_body(EXAMPLES / f"{n}.toml").with_friction(exact) for n in
-           ("triangle", "rectangle", "pentagon", "uneven_rectangle")}
+    out = {
+        n: sj.load_body(EXAMPLES / f"{n}.toml").with_friction(exact)
+        for n in ("triangle", "rectangle", "pentagon", "uneven_rectangle")
+    }
     out["l_shape"] = sj.Body.polygon(L_SHAPE, 200.0, 0.5, 9.8, friction=exact)
     rho = 20.0 * 40.0 ** (np.add.outer(np.arange(4), np.arange(4)) / 6.0)  # 20 .. 800, corner to corner
     out["nonuniform_grid"] = sj.Body.grid((0.2, 0.2), 4, 4, rho, 0.5, 9.8, friction=exact)
@@ -77,7 +79,10 @@ def run_body(name, exact, goals, velocities, rng):
             pred = np.asarray(jax.jit(jax.vmap(fits[model].wrench))(jnp.asarray(t)))
             err = np.linalg.norm(pred - u, axis=1)
             row[f"{model}_fit_rms"], row[f"{model}_fit_max"] = fits[model].fit_error
-            row[f"{model}_heldout_rms"], row[f"{model}_heldout_max"] = float(np.sqrt(np.mean(err**2))), float(err.max())
+            row[f"{model}_heldout_rms"], row[f"{model}_heldout_max"] = (
+                float(np.sqrt(np.mean(err**2))),
+                float(err.max()),
+            )
     ref = np.asarray(simulate["exact"](jnp.asarray(velocities)))
     for model in MODELS[1:]:
         pos, ang = pose_error(simulate[model](jnp.asarray(velocities)), ref)
@@ -110,25 +115,31 @@ def write(rows, landing, surfaces, args, load):
     out.mkdir(exist_ok=True)
     hist = {b: {m: np.asarray(x).tolist() for m, x in land.items()} for b, land in landing.items()}
     meta = {"goals": args.goals, "velocities": args.velocities, "uptime": load, "cpus": os.cpu_count()}
-    (out / "limit_surface_vs_exact.json").write_text(json.dumps({"meta": meta, "rows": rows, "surfaces": surfaces, "landing": hist}))
+    (out / "limit_surface_vs_exact.json").write_text(
+        json.dumps({"meta": meta, "rows": rows, "surfaces": surfaces, "landing": hist})
+    )
     lines = [
         "# Limit surfaces vs exact friction",
         "",
-        f"{args.goals} random goals and {args.velocities} random initial velocities per body (1000 goals were "
-        f"asked for; this shared 2-core machine fits {args.goals}). Load: `{load}`.",
+        f"{args.goals} random goals and {args.velocities} random initial velocities per body "
+        f"(1000 goals were asked for; this shared 2-core machine fits {args.goals}). Load: `{load}`.",
         "Wrench error: |u - u_exact|, u = -(F, T/L)/(mu g m) (|u| <= 1), fit samples / held-out. "
         "Forward: final pose, model vs exact, same velocity (median / max, m and rad). Landing: the "
         "plan of each model re-simulated with exact friction (median / max over converged plans). "
         "Speed: ms per plan, vmapped batch, compiled, same run.",
         "",
-        "| body | model | wrench RMS / max (fit) | held-out RMS / max | forward pos med / max (m) | forward ang med / max "
-        "| landing pos med / max (m) | landing ang med / max (rad) | converged | ms/plan |",
+        "| body | model | wrench RMS / max (fit) | held-out RMS / max | forward pos med / max (m) "
+        "| forward ang med / max | landing pos med / max (m) | landing ang med / max (rad) "
+        "| converged | ms/plan |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         for m in MODELS:
             p = r[f"{m}_plan"]
-            lp, la = p["landing_pos"] or {"median": np.nan, "max": np.nan}, p["landing_ang"] or {"median": np.nan, "max": np.nan}
+            lp, la = (
+                p["landing_pos"] or {"median": np.nan, "max": np.nan},
+                p["landing_ang"] or {"median": np.nan, "max": np.nan},
+            )
             if m == "exact":
                 w = h = fp = fa = "-"
             else:
@@ -164,12 +175,15 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--goals", type=int, default=200)
     parser.add_argument("--velocities", type=int, default=200)
+    parser.add_argument("--bodies", nargs="*", default=None, help="a subset, for a quick check")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     goals = random_goals(args.goals, rng)
     velocities = np.c_[rng.uniform(-2, 2, (args.velocities, 2)), rng.uniform(-15, 15, args.velocities)]
     rows, landing, surfaces = [], {}, {}
     for name, exact in bodies().items():
+        if args.bodies and name not in args.bodies:
+            continue
         t0 = time.perf_counter()
         row, land, fits = run_body(name, exact, goals, velocities, rng)
         rows.append(row)

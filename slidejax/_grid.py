@@ -54,7 +54,9 @@ def grid(cls, outline_or_size, nx, ny, densities=200.0, mu=0.5, g=9.81, friction
     if rho.ndim == 0:
         rho = np.full((ny, nx), float(rho))
     if rho.shape != (ny, nx):
-        raise ValueError(f"densities must be a number or an (ny, nx) = ({ny}, {nx}) array, got shape {rho.shape}")
+        raise ValueError(
+            f"densities must be a number or an (ny, nx) = ({ny}, {nx}) array, got shape {rho.shape}"
+        )
     return cls.regions([(c, rho[i, j]) for c, (i, j) in zip(cells, index)], mu, g, friction)
 
 

@@ -294,7 +294,9 @@ def _result(body, layout, names, fit: _Fit, mass) -> IdentifyResult:
     for i, name in enumerate(_names(layout)):
         if name in free_names:
             known[i] = bool(fit.report.determined[free_names.index(name)])
-    rho_known = np.concatenate([[known[1 : layout.n_regions].all() or layout.n_regions == 1], known[1 : layout.n_regions]])
+    rho_known = np.concatenate(
+        [[known[1 : layout.n_regions].all() or layout.n_regions == 1], known[1 : layout.n_regions]]
+    )
     values = {
         "mu": jnp.where(known[0], fitted.mu, jnp.nan),
         "region_density": jnp.where(jnp.asarray(rho_known), fitted.region_density, jnp.nan),

@@ -24,8 +24,8 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
-from ._dynamics import SolverSettings, simulate
 from . import _least_squares as lsq
+from ._dynamics import SolverSettings, simulate
 from ._planner import Plan, _check_pose, plan
 
 

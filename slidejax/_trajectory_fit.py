@@ -48,7 +48,8 @@ def observations(value, k: int, name: str = "observations") -> Observations:
         return Observations(None, jnp.asarray(arr[:, None, :]), jnp.ones((k, 1)))
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != k:
         raise ValueError(
-            f"{name} must be ({k}, 3) rest poses or {k} (times, poses) pairs, one per velocity; got {value!r:.80}"
+            f"{name} must be ({k}, 3) rest poses or {k} (times, poses) pairs, one per velocity; "
+            f"got {value!r:.80}"
         )
     ts, ps = [], []
     for i, trial in enumerate(value):
@@ -58,7 +59,9 @@ def observations(value, k: int, name: str = "observations") -> Observations:
         except (TypeError, ValueError):
             raise ValueError(f"{name}[{i}] must be a (times (n,), poses (n, 3)) pair") from None
         if t.ndim != 1 or len(t) == 0 or p.shape != (len(t), 3):
-            raise ValueError(f"{name}[{i}]: times (n,), n >= 1, and poses (n, 3); got {t.shape} and {p.shape}")
+            raise ValueError(
+                f"{name}[{i}]: times (n,), n >= 1, and poses (n, 3); got {t.shape} and {p.shape}"
+            )
         _check_finite(f"{name}[{i}]", t)
         _check_finite(f"{name}[{i}]", p)
         if t[0] < 0 or np.any(np.diff(t) < 0):

@@ -29,8 +29,11 @@ def body():
 
 def test_rectangle_grid_mass_properties(body):
     w, h = 0.1, 0.05
-    cells = [([(j * w, i * h), ((j + 1) * w, i * h), ((j + 1) * w, (i + 1) * h), (j * w, (i + 1) * h)], RHO[i, j])
-             for i in range(3) for j in range(3)]
+    cells = [
+        ([(j * w, i * h), ((j + 1) * w, i * h), ((j + 1) * w, (i + 1) * h), (j * w, (i + 1) * h)], RHO[i, j])
+        for i in range(3)
+        for j in range(3)
+    ]
     m, com, inertia = _cell_sum(cells)
     assert float(body.mass) == pytest.approx(m, rel=1e-12)
     np.testing.assert_allclose(body.com, com, rtol=1e-12)
@@ -51,7 +54,9 @@ def test_densities_are_traceable(body):
 
 def test_non_convex_outline_cells():
     cells, index = grid_cells(L_SHAPE, 4, 4)
-    total = sum(abs(0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])) for c in cells)
+    total = sum(
+        abs(0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])) for c in cells
+    )
     assert total == pytest.approx(0.2 * 0.05 + 0.05 * 0.15, rel=1e-12)
     rho = np.arange(1.0, 17.0).reshape(4, 4) * 20.0
     b = sj.Body.grid(L_SHAPE, 4, 4, rho)

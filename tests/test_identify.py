@@ -173,7 +173,10 @@ def grid_trials(grid_truth):
         c0 = com  # start at the origin, angle 0: the COM sits at `com`
         traj = sj.simulate(grid_truth, v + [-v[2] * c0[1], v[2] * c0[0], 0.0], [*c0, 0.0], ts=TIMES)
         s = np.asarray(traj.states)
-        poses = s[:, :3] - np.c_[np.einsum("nij,j->ni", np.stack([_rot(a) for a in s[:, 2]]), com), np.zeros(len(s))]
+        poses = (
+            s[:, :3]
+            - np.c_[np.einsum("nij,j->ni", np.stack([_rot(a) for a in s[:, 2]]), com), np.zeros(len(s))]
+        )
         trials.append((TIMES, poses))
     return velocities, trials
 
@@ -184,7 +187,12 @@ def test_grid_and_mu_from_trajectories(grid_truth, grid_trials):
     factors = np.exp(np.random.default_rng(2).uniform(-0.2, 0.2, 9))
     guess = grid_truth.replace(mu=0.45, region_density=jnp.asarray(GRID_RHO.reshape(-1) * factors))
     fit = sj.identify(
-        guess, velocities, trials, params=("mu", "region_density"), steps=0, frame="as_given",
+        guess,
+        velocities,
+        trials,
+        params=("mu", "region_density"),
+        steps=0,
+        frame="as_given",
         mass=float(grid_truth.mass),
     )
     report = fit.identifiability

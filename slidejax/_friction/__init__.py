@@ -15,6 +15,6 @@ from ._base import AbstractFriction as AbstractFriction
 from ._edges import EdgeIntegrals as EdgeIntegrals
 from ._gauss import GaussQuadrature as GaussQuadrature
 from ._gauss import node_sum as node_sum
+from ._limit_surface import LimitSurface as LimitSurface
 from ._supports import PointSupports as PointSupports
 from ._world import friction as friction
-from ._limit_surface import LimitSurface as LimitSurface

@@ -165,7 +165,9 @@ class LimitSurface(AbstractFriction):
         return k * u[:2], k * l * u[2]
 
     @classmethod
-    def fit(cls, body, kind: str = "ellipsoid", *, twists=None, wrenches=None, samples: int = 400, terms: int = 3):
+    def fit(
+        cls, body, kind: str = "ellipsoid", *, twists=None, wrenches=None, samples: int = 400, terms: int = 3
+    ):
         """Least-squares limit surface of `body`'s friction, or of measured (twist, wrench) pairs.
 
         **Arguments:**
@@ -180,10 +182,16 @@ class LimitSurface(AbstractFriction):
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if isinstance(body.friction, LimitSurface) and twists is None:
-            raise ValueError("fit to exact friction: give a body with an exact strategy, or twists= and wrenches=")
+            raise ValueError(
+                "fit to exact friction: give a body with an exact strategy, or twists= and wrenches="
+            )
         t, u = _samples(body, twists, wrenches, int(samples))
         p = _fit_ellipsoid(t, u)
-        ell = cls("ellipsoid", _unsym(jnp.linalg.inv(p)), fit_error=_errors(jax.vmap(ellipsoid_wrench, (None, 0))(p, t), u))
+        ell = cls(
+            "ellipsoid",
+            _unsym(jnp.linalg.inv(p)),
+            fit_error=_errors(jax.vmap(ellipsoid_wrench, (None, 0))(p, t), u),
+        )
         if kind == "ellipsoid":
             return ell
         if int(terms) < 1:
@@ -264,7 +272,9 @@ def _fit_quartic(t, u, a, terms):
         b = jnp.einsum("kij,klj->kil", c, c)
         return (jax.vmap(quartic_wrench, (None, 0))(b, t) - u).reshape(-1)
 
-    x = jax.jit(solve_least_squares, static_argnums=(0,))(residual, jnp.asarray(c0[:, _TRIL[0], _TRIL[1]]).reshape(-1))
+    x = jax.jit(solve_least_squares, static_argnums=(0,))(
+        residual, jnp.asarray(c0[:, _TRIL[0], _TRIL[1]]).reshape(-1)
+    )
     c = _chol(x.reshape(terms, 6))
     return jnp.einsum("kij,klj->kil", c, c)
 
