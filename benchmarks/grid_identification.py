@@ -40,6 +40,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=8)
+    parser.add_argument("--name", default="grid_identification", help="results file stem")
     args = parser.parse_args()
     truth = sj.Body.grid((0.2, 0.2), 3, 3, RHO, 0.5, 9.8, friction=sj.EdgeIntegrals(fallback_order=3))
     rng = np.random.default_rng(1)
@@ -79,7 +80,7 @@ def main():
         print(name, json.dumps(out[name])[:300], flush=True)
     res = HERE / "results"
     res.mkdir(exist_ok=True)
-    (res / "grid_identification.json").write_text(json.dumps(out, indent=1))
+    (res / f"{args.name}.json").write_text(json.dumps(out, indent=1))
     lines = [
         "# 3 x 3 grid and mu from slides: trajectories vs rest poses",
         "",
@@ -100,7 +101,7 @@ def main():
             f"{r['noisy_rms_mu_error']:.1e} | {np.mean(r['noisy_rms_density_error']):.2f} | "
             f"{p[0]:.1e}, {np.mean(p[1:]):.2f} |"
         )
-    (res / "grid_identification.md").write_text("\n".join(lines) + "\n")
+    (res / f"{args.name}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
