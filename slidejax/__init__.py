@@ -21,6 +21,7 @@ from ._friction import GaussQuadrature as GaussQuadrature  # noqa: E402
 from ._friction import LimitSurface as LimitSurface  # noqa: E402
 from ._friction import PointSupports as PointSupports  # noqa: E402
 from ._friction import friction as friction  # noqa: E402
+from ._identifiability import Identifiability as Identifiability  # noqa: E402
 from ._identify import IdentifyResult as IdentifyResult  # noqa: E402
 from ._identify import identify as identify  # noqa: E402
 from ._io import ResultWriter as ResultWriter  # noqa: E402

@@ -122,9 +122,7 @@ class Body(eqx.Module):
         return cls.polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction)
 
     @classmethod
-    def regular_polygon(
-        cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None
-    ) -> Body:
+    def regular_polygon(cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
         return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
 
@@ -138,7 +136,9 @@ class Body(eqx.Module):
         return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
 
     @classmethod
-    def annulus(cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def annulus(
+        cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None
+    ) -> Body:
         """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
         two inscribed regular polygons. Area and inertia fall short of the round ring's as
         for `disk`, by about (2 pi/n)^2/6 and twice that."""
@@ -273,6 +273,10 @@ class Body(eqx.Module):
         e.g. a fitted limit surface: `body.with_friction(LimitSurface.fit(body, "quartic"))`."""
         if not isinstance(friction, AbstractFriction):
             raise ValueError(f"friction must be a friction strategy (AbstractFriction), got {friction!r}")
+        if isinstance(self.friction, PointSupports) and not isinstance(
+            friction, (PointSupports, LimitSurface)
+        ):
+            raise ValueError("a Body.points body has no contact area: use PointSupports or a LimitSurface")
         # A limit surface reads only mu, g, mass and inertia: keep every precomputed array.
         if isinstance(self.friction, PointSupports) or isinstance(friction, LimitSurface):
             return dataclasses.replace(self, friction=friction)
