@@ -153,3 +153,6 @@ def test_bad_fit_input(exact, fits):
         sj.LimitSurface.fit(exact.with_friction(fits["ellipsoid"]))
     with pytest.raises(ValueError, match="AbstractFriction"):
         exact.with_friction("exact")
+    feet = sj.Body.points([(0.0, 0.0), (0.3, 0.0), (0.1, 0.2)], [0.3, 0.3, 0.4], 2.0, 0.02)
+    with pytest.raises(ValueError, match="no contact area"):
+        feet.with_friction(sj.EdgeIntegrals())
