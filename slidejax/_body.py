@@ -8,6 +8,7 @@ right-hand side of the ODE is a few vectorised reductions.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -18,8 +19,9 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import _geometry as geo
-from ._friction import AbstractFriction, CentredRule, PointSupports
+from ._friction import AbstractFriction, CentredRule, LimitSurface, PointSupports
 from ._geometry import check_positive, is_concrete
+from ._grid import grid
 from ._mass import MASS_RULE, moments, node_cloud
 from ._points import point_fields
 
@@ -103,6 +105,12 @@ class Body(eqx.Module):
         if isinstance(regions, (str, bytes)) or len(regions) == 0:
             raise ValueError("regions must be a non-empty list of (vertices, density) pairs")
         return cls._build(regions, mu, g, friction, None, None)
+
+    @classmethod
+    def grid(cls, outline_or_size, nx: int, ny: int, densities=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+        """nx x ny cells of constant density over a `(w, h)` rectangle or a polygon outline, one
+        region each (`_grid.grid`); `region_density` holds the cells' densities, row by row."""
+        return grid(cls, outline_or_size, nx, ny, densities, mu, g, friction)
 
     # ------------------------------------------------------------------ standard shapes
     # density, mu, g and friction are those of `Body.polygon`.
@@ -259,6 +267,20 @@ class Body(eqx.Module):
             density_fn=self.density_fn,
             density_params=self.density_params if density_params is None else density_params,
         )
+
+    def with_friction(self, friction) -> Body:
+        """This body (shape, density, mu, g, mass properties) with another friction strategy,
+        e.g. a fitted limit surface: `body.with_friction(LimitSurface.fit(body, "quartic"))`."""
+        if not isinstance(friction, AbstractFriction):
+            raise ValueError(f"friction must be a friction strategy (AbstractFriction), got {friction!r}")
+        if isinstance(self.friction, PointSupports) and not isinstance(
+            friction, (PointSupports, LimitSurface)
+        ):
+            raise ValueError("a Body.points body has no contact area: use PointSupports or a LimitSurface")
+        # A limit surface reads only mu, g, mass and inertia: keep every precomputed array.
+        if isinstance(self.friction, PointSupports) or isinstance(friction, LimitSurface):
+            return dataclasses.replace(self, friction=friction)
+        return dataclasses.replace(self, friction=friction).replace()  # rebuild what it precomputes
 
     def _replace_points(self, mu, g, region_density, density_params) -> Body:
         if region_density is not None or density_params is not None:

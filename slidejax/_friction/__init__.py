@@ -9,6 +9,8 @@ per body with `friction=`; one module each, as diffrax keeps its `_solver/`:
 - `EdgeIntegrals` (`_edges.py`): exact for piecewise-constant density, closed-form edge
   integrals about the instantaneous centre of rotation.
 - `PointSupports` (`_supports.py`): regularised Coulomb friction at discrete feet.
+- `LimitSurface` (`_limit_surface.py`): an ellipsoidal or convex quartic limit surface fitted
+  to a body's exact friction or to measured (twist, wrench) pairs.
 
 All work in the body frame; `friction` (`_world.py`) rotates in and out of the world frame.
 """
@@ -18,5 +20,6 @@ from ._centred import CentredRule as CentredRule
 from ._edges import EdgeIntegrals as EdgeIntegrals
 from ._gauss import GaussQuadrature as GaussQuadrature
 from ._gauss import node_sum as node_sum
+from ._limit_surface import LimitSurface as LimitSurface
 from ._supports import PointSupports as PointSupports
 from ._world import friction as friction
