@@ -114,9 +114,7 @@ class Body(eqx.Module):
         return cls.polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction)
 
     @classmethod
-    def regular_polygon(
-        cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None
-    ) -> Body:
+    def regular_polygon(cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
         return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
 
@@ -130,7 +128,9 @@ class Body(eqx.Module):
         return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
 
     @classmethod
-    def annulus(cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def annulus(
+        cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None
+    ) -> Body:
         """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
         two inscribed regular polygons. Area and inertia fall short of the round ring's as
         for `disk`, by about (2 pi/n)^2/6 and twice that."""
@@ -191,8 +191,9 @@ class Body(eqx.Module):
         friction = CentredRule() if friction is None else friction
         if not isinstance(friction, AbstractFriction) or isinstance(friction, PointSupports):
             raise ValueError(
-                f"friction must be a strategy for a contact area, e.g. CentredRule() (the default), "
-                f"GaussQuadrature(...) or EdgeIntegrals(), got {friction!r} (PointSupports is for Body.points)"
+                "friction must be a strategy for a contact area, e.g. CentredRule() (the default), "
+                f"GaussQuadrature(...) or EdgeIntegrals(), got {friction!r} "
+                "(PointSupports is for Body.points)"
             )
         if density_fn is not None and not friction.accepts_density_function():
             raise ValueError(

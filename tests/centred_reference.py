@@ -58,6 +58,7 @@ def _triangle(c, a, b, f, eps):
 
     out = []
     for k, weight in ((0, np.cos), (0, np.sin), (1, lambda p: 1.0)):
+
         def outer(u, k=k, weight=weight):
             phi = fa + u * span
             return radial(phi, k) * weight(phi) * span

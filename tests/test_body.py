@@ -140,7 +140,9 @@ def _dblquad_moments(vertices, rho):
 
         jac = abs((b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0])
         for i, f in enumerate([lambda x, y: 1.0, lambda x, y: x, lambda x, y: y, lambda x, y: x * x + y * y]):
-            sums[i] += jac * dblquad(integrand, 0, 1, 0, lambda s: 1 - s, args=(f,), epsabs=0, epsrel=1e-13)[0]
+            sums[i] += (
+                jac * dblquad(integrand, 0, 1, 0, lambda s: 1 - s, args=(f,), epsabs=0, epsrel=1e-13)[0]
+            )
     m = sums[0]
     com = sums[1:3] / m
     return m, com, sums[3] - m * np.sum(com**2)
@@ -155,7 +157,10 @@ def test_smooth_density_mass_properties_exact(friction):
     body = sj.Body.polygon(PENTAGON, lambda x, y: _smooth_rho(x, y, jnp), MU, G, friction=friction)
     m, com, inertia = _dblquad_moments(PENTAGON, _smooth_rho)
     if isinstance(friction, sj.GaussQuadrature):
-        cloud = (np.sum(body.node_mass), np.sum(np.asarray(body.node_mass) * np.sum(np.asarray(body.nodes) ** 2, 1)))
+        cloud = (
+            np.sum(body.node_mass),
+            np.sum(np.asarray(body.node_mass) * np.sum(np.asarray(body.nodes) ** 2, 1)),
+        )
         np.testing.assert_allclose(cloud, [float(body.mass), float(body.inertia)], rtol=1e-13)
         assert 1e-9 < abs(float(body.mass) / m - 1) < 1e-4  # the cloud's own (inexact) quadrature
     else:

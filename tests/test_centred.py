@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from centred_reference import polar_integrals
 from conftest import L_SHAPE, MU, PENTAGON, RHO, TRIANGLE, UNEVEN, G
-from helpers import central_difference
 
 import slidejax as sj
 

@@ -137,7 +137,11 @@ def test_differentiable_in_body_parameters(kind):
             return base.replace(region_density=p)
     else:
         base = sj.Body.polygon(
-            TRIANGLE, lambda x, y, p: p[0] * (1 + p[1] * x + 0.5 * jnp.sin(20 * x)), MU, G, density_params=jnp.array([200.0, 3.0])
+            TRIANGLE,
+            lambda x, y, p: p[0] * (1 + p[1] * x + 0.5 * jnp.sin(20 * x)),
+            MU,
+            G,
+            density_params=jnp.array([200.0, 3.0]),
         )
         p0 = np.array([200.0, 3.0])
 

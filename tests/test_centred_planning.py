@@ -31,7 +31,9 @@ def make(kind):
         return sj.Body.polygon(TRIANGLE, RHO, MU, G)
     if kind == "uneven":
         return sj.Body.regions(UNEVEN, MU, G)
-    return sj.Body.polygon(TRIANGLE, lambda x, y: 200.0 * (1 + 3 * x + 2 * y**2 + 0.5 * jnp.sin(20 * x)), MU, G)
+    return sj.Body.polygon(
+        TRIANGLE, lambda x, y: 200.0 * (1 + 3 * x + 2 * y**2 + 0.5 * jnp.sin(20 * x)), MU, G
+    )
 
 
 @eqx.filter_jit

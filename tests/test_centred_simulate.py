@@ -54,7 +54,9 @@ def test_matches_edge_integrals_and_steps(kind):
 
 def independent_slide(body, exact, v):
     """scipy DOP853 at rtol 1e-11 on eqs. (8)-(9), friction from `exact`, to the stop speed."""
-    acc = jax.jit(lambda y: sj.friction(exact, y[3:], y[2]) / jnp.stack([exact.mass, exact.mass, exact.inertia]))
+    acc = jax.jit(
+        lambda y: sj.friction(exact, y[3:], y[2]) / jnp.stack([exact.mass, exact.mass, exact.inertia])
+    )
     l2 = float(exact.inertia / exact.mass)
 
     def rhs(t, y):
@@ -64,7 +66,9 @@ def independent_slide(body, exact, v):
         return np.sqrt(y[3] ** 2 + y[4] ** 2 + l2 * y[5] ** 2) - 1e-4
 
     stop.terminal, stop.direction = True, -1
-    sol = solve_ivp(rhs, (0, 10.0), np.concatenate([np.zeros(3), v]), "DOP853", rtol=1e-11, atol=1e-13, events=stop)
+    sol = solve_ivp(
+        rhs, (0, 10.0), np.concatenate([np.zeros(3), v]), "DOP853", rtol=1e-11, atol=1e-13, events=stop
+    )
     assert sol.status == 1  # stopped at the event
     return sol.y_events[0][0][:3]
 

@@ -297,7 +297,9 @@ def test_rotation_invariance(friction):
 
 
 @pytest.mark.parametrize(
-    "friction", [sj.CentredRule(), sj.GaussQuadrature(), sj.EdgeIntegrals()], ids=["centred", "gauss", "edges"]
+    "friction",
+    [sj.CentredRule(), sj.GaussQuadrature(), sj.EdgeIntegrals()],
+    ids=["centred", "gauss", "edges"],
 )
 def test_jacobian_matches_finite_differences(friction):
     """d(friction)/d(velocity, theta) by jax.jacfwd equals central differences (rtol 1e-6)."""

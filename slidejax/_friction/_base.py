@@ -60,7 +60,9 @@ class AbstractFriction(eqx.Module):
         return False
 
     @abc.abstractmethod
-    def body_frame(self, body, vb: Float[Array, 2], w: Float[Array, ""]) -> tuple[Float[Array, 2], Float[Array, ""]]:
+    def body_frame(
+        self, body, vb: Float[Array, 2], w: Float[Array, ""]
+    ) -> tuple[Float[Array, 2], Float[Array, ""]]:
         """Friction on `body` moving with body-frame COM velocity `vb` and spin `w`.
 
         **Returns:** (F (2,), T): the body-frame force and the torque about the COM, already
