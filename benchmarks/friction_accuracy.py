@@ -190,7 +190,7 @@ def switch(results, lines):
         fan_rule = sj.CentredRule(switch=1e9, smooth_switch=1e9)
         exact = body("pentagon", False, sj.EdgeIntegrals(switch=1e9))
         rows = []
-        for dist in dists + [at]:
+        for dist in sorted(set(dists) | {at}):
             ef, ec, jump = 0.0, 0.0, 0.0
             for a in ang:
                 c = dist * float(b.radius) * np.array([np.cos(a), np.sin(a)])

@@ -138,21 +138,53 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
     h = jnp.sum(a * n, axis=-1)
     x2 = x1 + length
     low = jnp.abs(h) < _H_FLOOR * l_safe
+    if body.density_fn is None:
+        # Constant per region: the radial moments are 1/2 and 1/3 and only the along-edge sums
+        # of each edge are needed, sum_j alpha_j, beta_j, gamma_j (see `_along_edge`).
+        a_sum, b_sum, c_sum = _constant_edge_sums(x1, x2, h, low, l_safe, along)
+        hr = h * body.edge_density
+        g_int = (0.5 * hr * a_sum) @ t + (0.5 * hr * b_sum) @ n
+        return g_int, jnp.sum(hr * c_sum) / 3.0
     sigma, alpha, beta, gamma = _along_edge(x1, x2, h, low, l_safe, along)
     p = sigma[..., None] * t[:, None, :] + h[:, None, None] * n[:, None, :]  # (E, along, 2): r - c at z = 1
-    if body.density_fn is None:
-        m1 = 0.5 * body.edge_density[:, None]
-        m2 = body.edge_density[:, None] / 3.0
-    else:
-        zs, wz = _gauss01(radial)
-        r = c + zs[None, None, :, None] * p[:, :, None, :] + body.com  # (E, along, radial, 2), as given
-        rho = _density(body, r[..., 0], r[..., 1]) * body.edge_density[:, None, None]
-        m1 = jnp.sum(rho * (wz * zs), axis=-1)  # int rho z dz
-        m2 = jnp.sum(rho * (wz * zs**2), axis=-1)  # int rho z^2 dz
+    zs, wz = _gauss01(radial)
+    r = c + zs[None, None, :, None] * p[:, :, None, :] + body.com  # (E, along, radial, 2), as given
+    rho = _density(body, r[..., 0], r[..., 1]) * body.edge_density[:, None, None]
+    m1 = jnp.sum(rho * (wz * zs), axis=-1)  # int rho z dz
+    m2 = jnp.sum(rho * (wz * zs**2), axis=-1)  # int rho z^2 dz
     hm1 = h[:, None] * m1
     g_int = jnp.sum(hm1 * alpha, axis=1) @ t + jnp.sum(hm1 * beta, axis=1) @ n
     d_int = jnp.sum(h[:, None] * m2 * gamma)
     return g_int, d_int
+
+
+def _sinh_rule(x1, x2, h, low, along: int):
+    """sigma_j = |h| sinh t_j at the Gauss points t_j of [asinh(x1/|h|), asinh(x2/|h|)], the
+    weights W_j and the interval length (E,)."""
+    ah = jnp.where(low, 1.0, jnp.abs(h))  # keeps the unused branch finite
+    tau1, tau2 = jnp.arcsinh(x1 / ah), jnp.arcsinh(x2 / ah)
+    xs, ws = _gauss01(along)
+    span = tau2 - tau1
+    return ah[:, None] * jnp.sinh(tau1[:, None] + span[:, None] * xs), span[:, None] * ws, span
+
+
+def _grazing_span(x1, x2, h):
+    """int dsigma / |p| = asinh(x2/|h|) - asinh(x1/|h|), and 0 at h = 0 (where it is multiplied by h^2)."""
+    hs = jnp.where(h == 0, 1.0, jnp.abs(h))
+    return jnp.where(h == 0, 0.0, jnp.arcsinh(x2 / hs) - jnp.arcsinh(x1 / hs))
+
+
+def _constant_edge_sums(x1, x2, h, low, l_safe, along: int):
+    """Per edge: sum_j alpha_j, sum_j beta_j, sum_j gamma_j of `_along_edge`. Only sum W sigma
+    and sum W sigma^2 need the nodes; the low edges' Gauss sums in sigma are exact here."""
+    s_reg, wt, span = _sinh_rule(x1, x2, h, low, along)
+    s0 = jnp.clip(0.0, x1, x2)
+    a_low = (x2 - s0) - (s0 - x1)  # int sign(sigma) dsigma
+    c_low = 0.5 * (x2 * jnp.abs(x2) - x1 * jnp.abs(x1))  # int |sigma| dsigma
+    a_sum = jnp.where(low, a_low, jnp.sum(wt * s_reg, axis=1))
+    b_sum = jnp.where(low, h * _grazing_span(x1, x2, h) * (x2 - x1) / l_safe, h * span)
+    c_sum = jnp.where(low, c_low, jnp.sum(wt * s_reg**2, axis=1) + h**2 * span)
+    return a_sum, b_sum, c_sum
 
 
 def _along_edge(x1, x2, h, low, l_safe, along: int):
@@ -168,20 +200,14 @@ def _along_edge(x1, x2, h, low, l_safe, along: int):
     foot gives the O(h) terms and the normal one, h^2 int m1 / |p| dsigma, is taken with the
     edge's mean m1 (error O(h^2 log h) of m1's variation, below 1e-15 of mu g m).
     """
-    ah = jnp.where(low, 1.0, jnp.abs(h))  # keeps the unused branch finite
-    tau1, tau2 = jnp.arcsinh(x1 / ah), jnp.arcsinh(x2 / ah)
-    xs, ws = _gauss01(along)
-    tau = tau1[:, None] + (tau2 - tau1)[:, None] * xs
-    wt = (tau2 - tau1)[:, None] * ws
-    s_reg = ah[:, None] * jnp.sinh(tau)
+    s_reg, wt, _ = _sinh_rule(x1, x2, h, low, along)
     # Low edges: Gauss on [x1, s0] and [s0, x2], s0 the foot clipped to the edge.
     half = along // 2
     (xa, wa), (xb, wb) = _gauss01(half), _gauss01(along - half)
     s0 = jnp.clip(0.0, x1, x2)
     s_low = jnp.concatenate([x1[:, None] + (s0 - x1)[:, None] * xa, s0[:, None] + (x2 - s0)[:, None] * xb], 1)
     w_low = jnp.concatenate([(s0 - x1)[:, None] * wa, (x2 - s0)[:, None] * wb], 1)
-    hs = jnp.where(h == 0, 1.0, jnp.abs(h))
-    span = jnp.where(h == 0, 0.0, jnp.arcsinh(x2 / hs) - jnp.arcsinh(x1 / hs))  # int dsigma / |p|
+    span = _grazing_span(x1, x2, h)
     lw = low[:, None]
     sigma = jnp.where(lw, s_low, s_reg)
     alpha = jnp.where(lw, w_low * jnp.sign(s_low), wt * s_reg)
