@@ -171,8 +171,8 @@ def plot(results):
         ax.set_title(f"triangle, {label}")
         ax.set_xlabel("nodes per evaluation")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("max relative error")
-    axes[1].legend(fontsize=7, loc="lower left")
+    axes[0].set_ylabel("max relative error (edge integrals: the reference, 0, drawn at 1e-17)")
+    axes[0].legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     fig.savefig(OUT.with_suffix(".png"), dpi=120)
 

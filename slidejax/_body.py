@@ -36,7 +36,10 @@ class Body(eqx.Module):
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
     and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
-    the region `outlines`, and the `friction` strategy.
+    the region `outlines`, and the `friction` strategy. The node cloud is the one the
+    strategy asks for (`node_rule`; the centred rule's far-field cloud); with a density
+    function the mass properties come from a high-order rule of their own (`_mass.MASS_RULE`),
+    unless the strategy's `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
     """
 
     mu: Float[Array, ""]
