@@ -53,7 +53,11 @@ class CentredRule(AbstractFriction):
     The default strategy of `Body.polygon`, `Body.regions` and the shapes built on them.
     It serves constant density, piecewise-constant regions (each fanned with its own rho)
     and smooth density functions `rho(x, y)` / `rho(x, y, params)`, evaluated at nodes that
-    move with the instantaneous centre. No smoothing: the result is smooth in c.
+    move with the instantaneous centre. No smoothing: the result is smooth in c. When c
+    is outside the body, the fan's triangles reach from c to the body, so a density function
+    is also evaluated there (up to `smooth_switch` body radii from the COM, as-given frame):
+    it must be finite and smooth on that region too, not only on the polygon (the signed
+    triangles cancel outside the body, whatever rho is there).
 
     **Arguments:**
     - `along`: Gauss points in t along each boundary edge (>= 2). 20 gives the force and
