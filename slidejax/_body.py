@@ -38,7 +38,10 @@ class Body(eqx.Module):
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
     and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
-    the region `outlines`, and the `friction` strategy.
+    the region `outlines`, and the `friction` strategy. The node cloud is the one the
+    strategy asks for (`node_rule`; the centred rule's far-field cloud); with a density
+    function the mass properties come from a high-order rule of their own (`_mass.MASS_RULE`),
+    unless the strategy's `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
     """
 
     mu: Float[Array, ""]
@@ -122,9 +125,7 @@ class Body(eqx.Module):
         return cls.polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction)
 
     @classmethod
-    def regular_polygon(
-        cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None
-    ) -> Body:
+    def regular_polygon(cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
         """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
         return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
 
@@ -138,7 +139,9 @@ class Body(eqx.Module):
         return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
 
     @classmethod
-    def annulus(cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def annulus(
+        cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None
+    ) -> Body:
         """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
         two inscribed regular polygons. Area and inertia fall short of the round ring's as
         for `disk`, by about (2 pi/n)^2/6 and twice that."""
@@ -199,8 +202,9 @@ class Body(eqx.Module):
         friction = CentredRule() if friction is None else friction
         if not isinstance(friction, AbstractFriction) or isinstance(friction, PointSupports):
             raise ValueError(
-                f"friction must be a strategy for a contact area, e.g. CentredRule() (the default), "
-                f"GaussQuadrature(...) or EdgeIntegrals(), got {friction!r} (PointSupports is for Body.points)"
+                "friction must be a strategy for a contact area, e.g. CentredRule() (the default), "
+                f"GaussQuadrature(...) or EdgeIntegrals(), got {friction!r} "
+                "(PointSupports is for Body.points)"
             )
         if density_fn is not None and not friction.accepts_density_function():
             raise ValueError(
