@@ -1,29 +1,26 @@
 """Batched planning: thousands of goals through one compiled, vmapped planner.
 
-`plan_batch` cuts the goals into chunks of one fixed size, pads the last chunk with copies
-of a valid row, and runs every chunk through the same `jit(vmap(_plan))`, so one
-compilation serves any number of goals. Rows are independent and each carries its own
-status. A row whose goal, start or body is NaN/inf is swapped for a copy of a valid row
+`plan_batch` cuts the goals into chunks of one fixed size (`_chunk.py`), pads the last
+chunk with copies of a valid row, and runs every chunk through the same compiled program,
+so one compilation serves any number of goals. Rows are independent and each carries its
+own status. A row whose goal, start or body is NaN/inf is swapped for a copy of a valid row
 before solving and reported as NONFINITE: under `vmap` the while-loops of a chunk run in
 lock-step until every row is done, so a poisoned row would not spoil its neighbours'
 numbers but would hold the whole chunk to `max_steps` and `max_iterations`.
 
-Parallelism: one XLA CPU device runs these while-loops on one core, so on CPU the chunks go
-to worker processes (`workers=2`); on accelerators a chunk is sharded over a 1-D device
-mesh (`devices`).
+By default the goals are planned in waves (`_warm.py`): a spread-out share from the
+automatic guess, then every other goal warm-started from its nearest solved neighbour's
+velocity and Jacobian; within a wave the rows are sorted by their neighbour's cost, so that
+a chunk's lanes finish together. A warm-started row that does not converge is planned once
+more from the automatic guess.
+
+Parallelism: on CPU, Python threads run chunks side by side in this process (XLA releases
+the GIL); `workers` starts processes instead; on accelerators a chunk is sharded over a
+1-D device mesh (`devices`).
 """
 
 from __future__ import annotations
 
-import atexit
-import os
-import pickle
-import shutil
-import subprocess
-import sys
-import tempfile
-import threading
-import traceback
 from collections.abc import Callable, Sequence
 
 import equinox as eqx
@@ -34,24 +31,12 @@ from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 from ._body import Body
 from ._dynamics import SolverSettings
-from ._planner import FORMULATIONS, Plan, _plan, _resolve_method
+from ._chunk import TRACES as _TRACES  # noqa: F401 (tests count compilations with it)
+from ._engine import new_run, run_waves
+from ._planner import FORMULATIONS, Plan, _resolve_method
+from ._pool import default_threads
 from ._residuals import Tolerance
-from ._status import PlanStatus
-
-# Counts traces of the chunk function (a trace happens once per compilation); tests read it
-# to check that one chunk size serves every batch length.
-_TRACES = {"chunk": 0}
-
-
-@eqx.filter_jit
-def _plan_chunk(body, goals, starts, method, formulation, tol, max_iterations, settings, body_batched):
-    _TRACES["chunk"] += 1
-
-    def one(b, goal, start):
-        return _plan(b, goal, start, None, method, formulation, tol, max_iterations, settings)
-
-    body_axis = eqx.if_array(0) if body_batched else None
-    return eqx.filter_vmap(one, in_axes=(body_axis, 0, 0))(body, goals, starts)
+from ._status import PlanStatus  # noqa: F401
 
 
 def stack_bodies(bodies: Sequence[Body]) -> Body:
@@ -128,180 +113,8 @@ def _finite_rows(tree, n) -> np.ndarray:
     return ok
 
 
-def _blank(m, k, n_unknowns) -> dict:
-    """Fields of a Plan for m rows that were never solved (status NONFINITE)."""
-    nan = np.nan
-    return dict(
-        velocity=np.full((m, 3), nan),
-        stop_time=np.full(m, nan),
-        converged=np.zeros(m, bool),
-        iterations=np.zeros(m, np.int32),
-        ode_solves=np.zeros(m, np.int32),
-        residual=np.full(m, nan),
-        status=np.full(m, int(PlanStatus.NONFINITE), np.int32),
-        final_pose=np.full((m, 3), nan),
-        history=np.full((m, k), nan),
-        iterates=np.full((m, k, n_unknowns), nan),
-    )
-
-
-def _solve(host_body, batched, config, mesh, goals, starts, body_rows) -> dict:
-    """One padded chunk through the compiled planner; numpy fields."""
-    body = body_rows if batched else host_body
-    args = (jnp.asarray(goals), jnp.asarray(starts))
-    if mesh is not None:
-        rows = NamedSharding(mesh, PartitionSpec("goals"))
-        args = jax.device_put(args, rows)
-        body = jax.device_put(body, rows if batched else NamedSharding(mesh, PartitionSpec()))
-    out = _plan_chunk(body, *args, *config, batched)
-    return {name: np.asarray(getattr(out, name)) for name in _blank(0, 0, 0)}
-
-
-def _worker_main():
-    """Entry of a worker process: read (body, config), then plan pickled chunks until EOF."""
-    results = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)  # stray prints go to stderr, the pipe carries only results
-    source = sys.stdin.buffer
-    host_body, batched, config = pickle.load(source)
-    while True:
-        try:
-            task = pickle.load(source)
-        except EOFError:
-            return
-        try:
-            reply = ("ok", _solve(host_body, batched, config, None, *task))
-        except Exception:
-            reply = ("error", traceback.format_exc())
-        pickle.dump(reply, results)
-        results.flush()
-
-
-_CACHE = []
-_PLAN_HERE = True  # this process plans chunks too; tests turn it off to exercise the helpers
-
-
-def _compilation_cache() -> str:
-    """jax's persistent compilation cache if one is set, else a private one for this process.
-
-    Each batch starts fresh workers; with a shared cache only the first compiles.
-    """
-    configured = jax.config.jax_compilation_cache_dir
-    if configured:
-        return configured
-    if not _CACHE:
-        _CACHE.append(tempfile.mkdtemp(prefix="slidejax-xla-cache-"))
-        atexit.register(shutil.rmtree, _CACHE[0], ignore_errors=True)
-    return _CACHE[0]
-
-
-def _child_environment() -> dict:
-    """Workers: CPU only (XLA runs these while-loops on one thread anyway: a one-thread
-    flag measured no different), a shared compilation cache, slidejax importable as here."""
-    env = dict(os.environ)
-    env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = _compilation_cache()
-    # jax does not cache executables with host callbacks, and the forward-mode derivative
-    # of diffrax's event time holds one (a lineax error check). With errors as NaN the
-    # check is a select: no callback, the same numbers, and a failing row cannot raise for
-    # the whole batch.
-    env["EQX_ON_ERROR"] = "nan"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    return env
-
-
-def _in_workers(payload, tasks, workers):
-    """Yield the results of `tasks` in order, planned here and by `workers - 1` subprocesses.
-
-    This process plans chunks from the start (its compiled function may be warm); each
-    helper first plans a copy of chunk 0 to start up and compile, and only then takes real
-    chunks, so a small batch never waits for a helper that is still compiling. Helpers are
-    plain subprocesses fed through pipes rather than multiprocessing: nothing re-imports
-    the caller's main module, so scripts need no `if __name__ == "__main__"` guard.
-    """
-    fn = getattr(payload[0], "density_fn", None)
-    if fn is not None and getattr(fn, "__module__", None) == "__main__":
-        raise ValueError(
-            "workers > 1 sends the body to other processes, which cannot import a density "
-            "function defined in __main__; move it to an importable module or use workers=1"
-        )
-    try:
-        blob = pickle.dumps(payload)
-    except Exception as e:
-        raise ValueError(
-            "workers > 1 sends the body and solver to other processes, so they must pickle "
-            f"({type(e).__name__}: {e}); define a density function at module level, not as a "
-            "lambda or closure, or use workers=1"
-        ) from None
-    results, ready = [None] * len(tasks), [threading.Event() for _ in tasks]
-    errors, stop, lock, cursor = [], threading.Event(), threading.Lock(), [0]
-
-    def claim():
-        with lock:
-            i = cursor[0]
-            if i >= len(tasks) or stop.is_set():
-                return None
-            cursor[0] += 1
-            return i
-
-    def ask(p, task):
-        pickle.dump(task, p.stdin)
-        p.stdin.flush()
-        status, value = pickle.load(p.stdout)
-        if status != "ok":
-            raise RuntimeError(f"a plan_batch worker failed:\n{value}")
-        return value
-
-    def feed(p):
-        i = None
-        try:
-            p.stdin.write(blob)
-            ask(p, tasks[0])  # warm-up: start, trace, compile
-            while (i := claim()) is not None:
-                results[i] = ask(p, tasks[i])
-                ready[i].set()
-            p.stdin.close()
-        except Exception as e:
-            if not stop.is_set():
-                if isinstance(e, (EOFError, OSError)):
-                    e = RuntimeError(f"a plan_batch worker died (exit code {p.poll()}); see its stderr")
-                errors.append(e)
-                stop.set()
-            if i is not None:
-                ready[i].set()
-
-    env, code = _child_environment(), "from slidejax._batch import _worker_main; _worker_main()"
-    procs = [
-        subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        for _ in range(min(workers - 1, len(tasks) - 1))
-    ]
-    threads = [threading.Thread(target=feed, args=(p,), daemon=True) for p in procs]
-    for t in threads:
-        t.start()
-    host_body, batched, config = payload
-    try:
-        for i in range(len(tasks)):
-            while not ready[i].is_set() and not errors:
-                j = claim() if _PLAN_HERE else None
-                if j is None:
-                    ready[i].wait(timeout=0.1)
-                else:
-                    results[j] = _solve(host_body, batched, config, None, *tasks[j])
-                    ready[j].set()
-            if errors:
-                raise errors[0]
-            yield results[i]
-            results[i] = None
-    finally:
-        stop.set()
-        for p, t in zip(procs, threads):
-            if t.is_alive():  # still starting up or failed: not needed any more
-                p.kill()
-            p.wait()
-            t.join()
-
-
 def _mesh(devices, workers):
+    """A 1-D mesh over `devices` (default: all, on a multi-device accelerator host), or None."""
     if devices is None:
         found = jax.devices()
         if found[0].platform == "cpu" or len(found) == 1 or workers > 1:
@@ -321,39 +134,65 @@ def _mesh(devices, workers):
     return Mesh(np.array(devices), ("goals",), axis_types=(AxisType.Auto,))
 
 
+
+
+# Defaults of plan_batch, chosen by measurement (benchmarks/batch_throughput.py, see README):
+# Broyden from the closed-form model Jacobian (no finite differences), rtol 1e-7 (the
+# landing tolerance is 1e-6; re-simulated at rtol 1e-11 plans land within 1.4e-6), small
+# chunks, warm-started waves.
+BATCH_METHOD = "broyden_model"
+BATCH_SETTINGS = SolverSettings(rtol=1e-7, atol=1e-7)
+CHUNK = 64
+FIRST_WAVE = 1 / 8  # share of the goals planned from the automatic guess
+GROWTH = 8.0  # each later wave: (GROWTH - 1) x everything solved before it
+ANGLE_LENGTH = 0.5  # metres that one radian counts as when looking for the nearest goal
+
+
 def plan_batch(
     body,
     goals,
     starts=None,
-    method="newton",
+    method=None,
     formulation: str = "event",
     *,
-    chunk_size: int = 256,
+    chunk_size: int = CHUNK,
     devices=None,
     workers: int = 1,
+    threads: int | None = None,
+    warm_start: bool = True,
     progress: bool = False,
     tol: Tolerance = Tolerance(),
     max_iterations: int = 40,
-    settings: SolverSettings = SolverSettings(),
+    settings: SolverSettings | None = None,
     on_chunk: Callable | None = None,
+    stats: dict | None = None,
 ) -> Plan:
-    """Plan many goals at once; the same answers as `plan` called goal by goal.
+    """Plan many goals at once; each row as `plan` would plan it from the same start point.
 
     **Arguments:**
     - `body`: a `Body`, or one body per goal: a `Body` whose arrays carry a leading axis N
       (`stack_bodies([...])`, or `jax.vmap(lambda mu: body.replace(mu=mu))(mus)`).
     - `goals`: (N, 3) poses (X, Y, theta); `starts`: None (the origin), one pose, or (N, 3).
-    - `method`, `formulation`, `tol`, `max_iterations`, `settings`: as for `plan`.
+    - `method`: as for `plan`; default "broyden_model" (Broyden from the closed-form model
+      Jacobian or a neighbour's, no finite differences). "newton" is exact-Jacobian Newton.
+    - `formulation`, `tol`, `max_iterations`: as for `plan`.
+    - `settings`: ODE settings; default `SolverSettings(rtol=1e-7, atol=1e-7)`.
     - `chunk_size`: goals per compiled call; the last chunk is padded, so one compilation
       serves every N. Rounded up to a multiple of the number of devices.
     - `devices`: jax devices to shard each chunk over (default: all, on a multi-GPU host).
+    - `threads`: chunks planned side by side by threads of this process (default: the CPU
+      cores, on CPU; 1 on accelerators).
     - `workers`: processes planning chunks side by side on CPU, this one included (the
-      body must pickle). Each extra process costs a start-up and a compilation (shared
-      through jax's persistent cache when one is set), so it pays off for large batches.
+      body must pickle); each costs a start-up and a compilation. Replaces `threads`.
+    - `warm_start`: plan in waves, warm-starting each goal from its nearest solved
+      neighbour (one body for all goals only; the answers then depend, within the
+      tolerance, on which other goals are in the batch). False: every row from the guess.
     - `progress`: show a tqdm bar with goals/s.
-    - `on_chunk(start_index, plan_chunk)`: called after each chunk, in order, with a `Plan`
-      of numpy arrays for rows start_index, start_index + 1, ... (for writing results as
-      they come and resuming).
+    - `on_chunk(start_index, plan_chunk)`: called in input order with a `Plan` of numpy
+      arrays for rows start_index, start_index + 1, ..., as soon as all of them are final
+      (with warm starts, rows finish wave by wave).
+    - `stats`: a dict to fill with `useful_steps` and `executed_steps` (lane utilisation),
+      `chunks`, `waves` and `retried` rows.
 
     **Returns:** a `Plan` whose fields carry a leading axis N, in input order. Rows whose
     goal, start or body is not finite have status NONFINITE and velocity NaN.
@@ -367,42 +206,32 @@ def plan_batch(
     starts = np.zeros((n, 3)) if starts is None else _poses("starts", starts, n)
     if formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be 'event' or 'tpbv', got {formulation!r}")
-    solver = _resolve_method(method)
+    solver = _resolve_method(BATCH_METHOD if method is None else method)
     for name, value, low in (("max_iterations", max_iterations, 0), ("chunk_size", chunk_size, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1 (processes), got {workers!r}")
+    for name, value in (("workers", workers), ("threads", 1 if threads is None else threads)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if on_chunk is not None and not callable(on_chunk):
         raise ValueError("on_chunk must be a function on_chunk(start_index, plan_chunk) or None")
     host_body, batched = _host_body(body, n)
     mesh = _mesh(devices, workers)
     width = 1 if mesh is None else mesh.size
     chunk = -(-int(chunk_size) // width) * width
+    settings = BATCH_SETTINGS if settings is None else settings
     config = (solver, formulation, tol, int(max_iterations), settings)
+    threads = (default_threads() if mesh is None else 1) if threads is None else int(threads)
 
     good = _finite_rows(goals, n) & _finite_rows(starts, n)
     if batched:
         good &= _finite_rows(host_body, n)
-    valid = np.flatnonzero(good)
-    bounds = [(s, min(s + chunk, n)) for s in range(0, n, chunk)]
-    tasks, solved = [], []
-    for s, e in bounds:
-        if valid.size == 0:
-            solved.append(False)
-            continue
-        local = np.flatnonzero(good[s:e]) + s
-        src = np.arange(s, e)
-        src[~good[s:e]] = local[0] if local.size else valid[0]  # a valid row keeps lock-step short
-        src = np.concatenate([src, np.full(chunk - (e - s), src[0])])
-        rows = jax.tree_util.tree_map(lambda x: x[src], host_body) if batched else None
-        tasks.append((goals[src], starts[src], rows))
-        solved.append(True)
-
-    if workers > 1 and tasks:
-        results = _in_workers((host_body, batched, config), tasks, int(workers))
-    else:
-        results = (_solve(host_body, batched, config, mesh, *t) for t in tasks)
+    # Waves need one body (a neighbour's answer is for the same physics), the event form
+    # (its Jacobian is the pose's), and enough goals for the first wave to fill the cores.
+    first = max(int(np.ceil(FIRST_WAVE * n)), chunk * threads)
+    waves = None
+    if warm_start and not batched and formulation == "event" and int(np.sum(good)) > 2 * first:
+        waves = (first, GROWTH, ANGLE_LENGTH)
 
     bar = None
     if progress:
@@ -412,24 +241,10 @@ def plan_batch(
             raise ValueError("progress=True needs tqdm: pip install tqdm") from None
         bar = tqdm(total=n, unit="goal", desc="plan_batch")
     k, n_unknowns = int(max_iterations) + 1, FORMULATIONS[formulation].n_unknowns
-    pieces = []
+    run = new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
     try:
-        for (s, e), has in zip(bounds, solved):
-            piece = _blank(e - s, k, n_unknowns)
-            if has:
-                out, keep = next(results), good[s:e]
-                for name, arr in piece.items():
-                    arr[keep] = out[name][: e - s][keep]
-            pieces.append(piece)
-            if on_chunk is not None:
-                on_chunk(s, Plan(**piece))
-            if bar is not None:
-                bar.update(e - s)
+        out = run_waves((host_body, batched, config), mesh, goals, starts, good, chunk, threads, int(workers), waves, run)
     finally:
         if bar is not None:
             bar.close()
-        if hasattr(results, "close"):
-            results.close()
-    if not pieces:
-        pieces = [_blank(0, k, n_unknowns)]
-    return Plan(**{name: jnp.asarray(np.concatenate([p[name] for p in pieces])) for name in pieces[0]})
+    return Plan(**{name: jnp.asarray(arr) for name, arr in out.items()})

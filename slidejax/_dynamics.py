@@ -15,6 +15,7 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ._friction import friction
+from ._friction._common import safe_sqrt
 from ._status import SimulationStatus
 
 STOP_SPEED = 1e-4
@@ -42,7 +43,8 @@ def _stop_condition(t, y, args, **kwargs):
 def speed(body, state) -> Float[Array, ""]:
     """sqrt(Xd^2 + Yd^2 + (w L)^2): the spin counted as the speed of the radius of gyration."""
     l2 = body.inertia / body.mass
-    return jnp.sqrt(state[3] ** 2 + state[4] ** 2 + l2 * state[5] ** 2)
+    # safe_sqrt: 0 with finite derivatives at rest (a start at zero velocity), not inf.
+    return safe_sqrt(state[3] ** 2 + state[4] ** 2 + l2 * state[5] ** 2)
 
 
 def time_bound(body, velocity) -> Float[Array, ""]:
@@ -52,7 +54,9 @@ def time_bound(body, velocity) -> Float[Array, ""]:
     least m (L / r_max) S / sqrt(2), so S falls at least at mu g L / (sqrt(2) r_max).
     """
     l = body.radius_of_gyration
-    s0 = jnp.sqrt(velocity[0] ** 2 + velocity[1] ** 2 + (l * velocity[2]) ** 2)
+    # sqrt kept off 0: at zero velocity its derivative would be inf, and 0 * inf = NaN.
+    s2 = velocity[0] ** 2 + velocity[1] ** 2 + (l * velocity[2]) ** 2
+    s0 = jnp.sqrt(jnp.maximum(s2, 1e-300))
     return 1.5 * jnp.sqrt(2.0) * body.radius / l * s0 / (body.mu * body.g) + 1e-3
 
 
@@ -184,8 +188,12 @@ def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajector
     # diffrax writes the t1 (stop event) value right after the last saved `ts` entry and
     # leaves the later slots at inf: take the last finite one.
     k = -1 if tsa is None else jnp.sum(jnp.isfinite(sol.ts)) - 1
-    final = sol.ys[k]
-    stop_time = sol.ts[k]
+    # A start at or below the stop speed is a stop at t = 0: the event looks for the speed
+    # crossing the threshold, which never happens from below, so it is decided here.
+    at_rest = speed(body, state0) <= settings.stop_speed
+    final = jnp.where(at_rest, state0, sol.ys[k])
+    stop_time = jnp.where(at_rest, 0.0, sol.ts[k])
+    status = jnp.where(at_rest, SimulationStatus.STOPPED, status_of(sol, final)).astype(jnp.int32)
     states = None
     if tsa is not None:
         # diffrax fills the times after the event with inf: the body is at rest there.
@@ -194,8 +202,8 @@ def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajector
         final_pose=final[:3],
         final_velocity=final[3:],
         stop_time=stop_time,
-        status=status_of(sol, final),
-        steps=sol.stats["num_accepted_steps"],
+        status=status,
+        steps=jnp.where(at_rest, 0, sol.stats["num_accepted_steps"]),
         ts=tsa,
         states=states,
     )

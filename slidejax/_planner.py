@@ -27,13 +27,15 @@ from ._residuals import (
     velocity_to_start_frame,
     velocity_to_world,
 )
-from ._solvers import Broyden, FDNewton, Newton, _Shooting
+from ._solvers import Broyden, FDNewton, Newton, _Shooting, value_and_jacobian
 from ._status import PlanStatus, SimulationStatus
 
 METHODS = {
     "newton": Newton,
     "broyden": Broyden,
     "broyden_exact": lambda: Broyden(initial_jacobian="exact"),
+    # the closed-form model Jacobian, the guess's last round as a secant pair: no FD problems
+    "broyden_model": lambda: Broyden(initial_jacobian="given"),
     "fd_newton": FDNewton,
 }
 FORMULATIONS = {"event": EventResidual, "tpbv": BoundaryValueResidual}
@@ -48,7 +50,14 @@ class Plan(eqx.Module):
     automatic guess's and the final check's); `residual`, max |final pose - goal| (m, rad)
     of the check; `status` (a `PlanStatus` code, `.message` reads it); `final_pose` of the
     check; `history` (max |scaled residual| per iteration) and `iterates` (the unknowns per
-    iteration, start frame), NaN past the last iteration.
+    iteration, start frame), NaN past the last iteration; `jacobian`, the root finder's
+    last Jacobian of the final pose (and for tpbv the speed) in the unknowns, start frame
+    (exact for Newton, the secant estimate for Broyden); `steps`, the ODE steps of each
+    guess round and then of each iteration's evaluation (-1 past the last).
+
+    The landing check is the simulation of the returned velocity that the root finder ran
+    last (moved from the origin onto the start pose, the motion being invariant under rigid
+    motions), so `ode_solves` counts no extra problem for it.
     """
 
     velocity: Float[Array, 3]
@@ -61,6 +70,8 @@ class Plan(eqx.Module):
     final_pose: Float[Array, 3]
     history: Float[Array, " k"]
     iterates: Float[Array, "k n"]
+    jacobian: Float[Array, "n n"] | None = None
+    steps: Int[Array, " m"] | None = None
 
     @property
     def message(self):
@@ -73,7 +84,11 @@ def _spin_deceleration(body):
     return body.mu * body.g * moment / body.inertia
 
 
-def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(), rounds: int = 2):
+import os
+ROUNDS = int(os.environ.get('SJ_ROUNDS', 2))  # guess rounds of the automatic guess
+
+
+def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(), rounds: int = ROUNDS):
     """Physics-based guess in the start frame: (velocity, stop time, ode solves).
 
     Start from the decoupled closed forms: pure translation stops after v^2 / (2 mu g), so
@@ -104,21 +119,69 @@ def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(),
         return jnp.sqrt(r)
 
     def refine(_, carry):
-        velocity, _ = carry
+        velocity, _, _, _, _ = carry
         v, w = velocity[:2], velocity[2]
-        traj = simulate(body, velocity, settings=settings)
+        traj = simulate(body, velocity, settings=settings, adjoint=diffrax.ForwardMode())  # no gradient here
         reached = traj.final_pose
         got = jnp.sqrt(jnp.sum(reached[:2] ** 2))
         turn = jnp.arctan2(reached[0] * d[1] - reached[1] * d[0], jnp.dot(reached[:2], d))
         turn = jnp.where((got > 0) & (dist > 0), turn, 0.0)
         scale, spin = ratio(dist, got), ratio(dth, reached[2])
         v = scale * (rotation(turn) @ v)
-        return jnp.concatenate([v, (w * spin)[None]]), traj.stop_time * jnp.maximum(scale, spin)
+        t = traj.stop_time * jnp.maximum(scale, spin)
+        return jnp.concatenate([v, (w * spin)[None]]), t, velocity, reached, traj.steps.astype(jnp.int32)
 
     # One compiled copy of the simulation serves every round.
-    velocity, stop_time = jax.lax.fori_loop(0, rounds, refine, (jnp.concatenate([v, w[None]]), stop_time))
+    v0 = jnp.concatenate([v, w[None]])
+    carry = (v0, stop_time, v0, jnp.zeros(3), jnp.asarray(0, jnp.int32))
+
+    def scan_round(carry, _):
+        out = refine(0, carry)
+        return out, (out[2], out[3], out[4])
+
+    (velocity, stop_time, _, _, _), (tried, reached, steps) = jax.lax.scan(scan_round, carry, None, rounds)
     velocity = jnp.where(jnp.all(jnp.isfinite(velocity)), velocity, 0.0)
-    return velocity, stop_time, rounds
+    return GuessRounds(velocity, stop_time, rounds, tried, reached, steps)
+
+
+class GuessRounds(eqx.Module):
+    """The automatic guess and what its rounds simulated: `velocity`, `stop_time`, `rounds`
+    (initial-value problems spent), the velocities each round simulated, `tried`, and the
+    final poses they `reached` (secant pairs for Broyden), and the ODE `steps` of each
+    round."""
+
+    velocity: Float[Array, 3]
+    stop_time: Float[Array, ""]
+    rounds: int = eqx.field(static=True)
+    tried: Float[Array, "r 3"]
+    reached: Float[Array, "r 3"]
+    steps: Int[Array, " r"]
+
+    def __iter__(self):
+        # `v, t, rounds = initial_guess(...)` as before
+        return iter((self.velocity, self.stop_time, self.rounds))
+
+    def __getitem__(self, i):
+        return tuple(self)[i]
+
+
+def model_jacobian(body, velocity) -> Float[Array, "3 3"]:
+    """d(final pose)/d(velocity) of the decoupled closed forms, start frame: no simulation.
+
+    A slide alone (v, w = 0) ends after t_s = |v| / (mu g) at v |v| / (2 mu g), so
+    d/dv = (t_s / 2)(I + v^ v^T); a small spin during it decays like the speed (torque about
+    -mu g w I / |v|), turning by w t_s / 2. A spin alone ends after t_w = |w| / alpha at
+    w |w| / (2 alpha), d/dw = t_w; a small slide during it moves by v t_w / 2. Each block
+    takes the larger of its two limits; the coupling is left to the secant updates.
+    """
+    v, w = velocity[:2], velocity[2]
+    speed = jnp.sqrt(jnp.sum(v**2))
+    t_s = speed / (body.mu * body.g)
+    t_w = jnp.abs(w) / _spin_deceleration(body)
+    unit = jnp.where(speed > 0, v / jnp.where(speed > 0, speed, 1.0), 0.0)
+    jxy = 0.5 * jnp.maximum(t_s, t_w) * jnp.eye(2) + 0.5 * t_s * jnp.outer(unit, unit)
+    jth = jnp.maximum(t_w, 0.5 * t_s)
+    return jnp.zeros((3, 3)).at[:2, :2].set(jxy).at[2, 2].set(jth)
 
 
 def _resolve_method(method) -> _Shooting:
@@ -171,13 +234,27 @@ def _implicit(settings):
 
 
 @eqx.filter_jit
-def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, settings):
+def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, settings, warm=None):
+    """One plan, traced. `warm` = (velocity, Jacobian of the final pose in it, use, exact):
+    a start frame warm start (from a solved neighbouring goal) that replaces the automatic
+    guess where `use` is true; where `exact` is true, a Broyden plan's `jacobian` is the
+    exact one at the answer (n + 1 more problems), for goals that will warm-start others.
+    The flags are one for a whole vmapped chunk, so `lax.cond` stays a branch: a warm chunk
+    runs no guess rounds."""
     residual = FORMULATIONS[formulation](settings)
     goal_local = to_start_frame(goal, start)
     sg_body, sg_goal = jax.lax.stop_gradient((body, goal_local))
+    scale = tol.pose_scale()
+    options = {"history": max_iterations + 1}
+    given = isinstance(method, Broyden) and method.initial_jacobian == "given"
     if guess is None:
-        v0, t0, guess_solves = initial_guess(sg_body, sg_goal, settings)
+        v0, t0, jac0, secant, guess_solves, guess_steps = _automatic_start(sg_body, sg_goal, settings, warm)
+        if given:
+            options["jacobian"] = jac0 / scale[:, None]
+            # the guess rounds' simulations are secant pairs for free
+            options["secant"] = (secant[0], (secant[1] - sg_goal) / scale)
     else:
+        guess_steps = jnp.zeros((0,), jnp.int32)
         guess = jax.lax.stop_gradient(jnp.asarray(guess, dtype=float))
         v0 = velocity_to_start_frame(guess[:3], jax.lax.stop_gradient(start))
         if guess.shape[0] == 4:
@@ -186,13 +263,18 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
             t0, guess_solves = simulate(sg_body, v0, settings=settings).stop_time, 1
         else:
             t0, guess_solves = jnp.zeros(()), 0
+    if given and "jacobian" not in options:
+        options["jacobian"] = model_jacobian(sg_body, v0) / scale[:, None]
+    guess_solves = jnp.asarray(guess_solves, jnp.int32)
+    if given and formulation != "event":
+        raise ValueError('Broyden(initial_jacobian="given") plans the event formulation only')
     s0 = residual.unknowns(v0, t0)
     sol = optx.root_find(
         residual,
         method,
         s0,
         args=(sg_body, sg_goal, tol),
-        options={"history": max_iterations + 1},
+        options=options,
         has_aux=True,
         max_steps=max_iterations + int(method._lazy_start),  # a lazy start spends one evaluating s0
         throw=False,
@@ -202,9 +284,17 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
     dyn, static = eqx.partition(body, eqx.is_inexact_array)
     v_local = _implicit(settings)(goal_local, dyn, static, v_star)
     velocity = velocity_to_world(v_local, start)
-    check = simulate(body, velocity, start, settings=settings)
-    error = check.final_pose - goal
-    landed = (check.status == SimulationStatus.STOPPED) & jnp.all(jnp.abs(error) <= tol.pose_scale())
+    # The landing check. The solver's accepted iterate is v_star and its `Shot` is the
+    # simulation of exactly v_star from the origin; the problem is invariant under rigid
+    # motions, so the same slide from `start` is that pose moved onto the start frame. It is
+    # a simulation of the returned velocity, not a second one.
+    shot = state.aux
+    pose_local = shot.pose
+    pose = jnp.concatenate([start[:2] + rotation(start[2]) @ pose_local[:2], start[2:3] + pose_local[2:3]])
+    error = jax.lax.stop_gradient(pose) - goal
+    # d(final pose)/d(goal) = I at a landed plan: the pose follows the goal it lands on.
+    final_pose = goal + jax.lax.stop_gradient(error)
+    landed = shot.ok & (state.count >= 0) & jnp.all(jnp.abs(error) <= scale)
     solved = state.ok & (method.norm(state.f) <= method.atol)
     code = jnp.where(
         solved,
@@ -216,18 +306,51 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
         ),
     )
     code = jnp.where(~solved & (code == PlanStatus.CONVERGED), PlanStatus.MAX_ITERATIONS, code)
+    jac, extra = state.jac * scale[: state.jac.shape[0], None], jnp.asarray(0, jnp.int32)
+    if warm is not None and not isinstance(method, (Newton, FDNewton)) and formulation == "event":
+
+        def exact(_):
+            _, _, j = value_and_jacobian(residual, jax.lax.stop_gradient(v_star), (sg_body, sg_goal, tol))
+            return j * scale[:, None], jnp.asarray(1 + v_star.shape[0], jnp.int32)
+
+        jac, extra = jax.lax.cond(warm[3], exact, lambda _: (jac, extra), None)
     return Plan(
         velocity=velocity,
-        stop_time=check.stop_time,
+        stop_time=jax.lax.stop_gradient(shot.stop_time),
         converged=code == PlanStatus.CONVERGED,
         iterations=state.count,
-        ode_solves=state.ode_solves + guess_solves + 1,
+        ode_solves=state.ode_solves + guess_solves + extra,
         residual=jnp.max(jnp.abs(error)),
         status=code.astype(jnp.int32),
-        final_pose=check.final_pose,
+        final_pose=final_pose,
         history=state.history,
         iterates=state.iterates,
+        jacobian=jax.lax.stop_gradient(jac),
+        steps=jnp.concatenate([guess_steps, state.steps]),
     )
+
+
+def _automatic_start(body, goal_local, settings, warm):
+    """(velocity, stop time, model Jacobian, secant pair, solves, steps) of the automatic
+    guess, or of the warm start `warm` = (velocity, Jacobian, use) where `use` is true."""
+
+    def automatic(_):
+        r = initial_guess(body, goal_local, settings)
+        pose = jnp.where(jnp.isfinite(r.reached), r.reached, 0.0)
+        jac = model_jacobian(body, r.velocity)
+        return r.velocity, r.stop_time, jac, (r.tried, pose), jnp.asarray(r.rounds), r.steps
+
+    if warm is None:
+        return automatic(None)
+    v, jac, use = jax.lax.stop_gradient(warm[:3])
+
+    def warm_start(_):
+        # zero secant steps (s_prev = s0) leave the neighbour's Jacobian as it is
+        steps = jnp.zeros((ROUNDS,), jnp.int32)
+        same = jnp.broadcast_to(v, (ROUNDS, 3)), jnp.broadcast_to(goal_local, (ROUNDS, 3))
+        return v, jnp.zeros(()), jac, same, jnp.asarray(0), steps
+
+    return jax.lax.cond(use, warm_start, automatic, None)
 
 
 def _check_pose(name, value):
@@ -252,6 +375,7 @@ def plan(
     tol: Tolerance = Tolerance(),
     max_iterations: int = 40,
     settings: SolverSettings = SolverSettings(),
+    guess_jacobian=None,
 ) -> Plan:
     """Plan the initial velocity that slides `body` from `start` to rest at `goal`.
 
@@ -266,6 +390,9 @@ def plan(
       physics-based guess.
     - `tol`: `Tolerance(position=1e-6, angle=1e-6, velocity=1e-6)`.
     - `max_iterations`: cap on root-finder iterations.
+    - `guess_jacobian`: with `guess` (3 numbers), d(final pose)/d(velocity) at the guess,
+      world frame (e.g. `Plan.jacobian` of a solved neighbour, rotated): the initial
+      Jacobian of `Broyden(initial_jacobian="given")` ("broyden_model"); a warm start.
 
     **Returns:** a `Plan`. Inside `jit`/`vmap` pass arrays; errors for bad input are raised
     here, at the Python boundary, only for concrete values.
@@ -287,14 +414,25 @@ def plan(
         g = np.asarray(guess, dtype=np.float64)
         if g.shape not in ((3,), (4,)) or not np.all(np.isfinite(g)):
             raise ValueError(f"guess must be 3 (or 4 for tpbv) finite numbers, got {guess!r}")
+    warm = None
+    start = jnp.asarray(start, dtype=float)
+    if guess_jacobian is not None:
+        jac = jnp.asarray(guess_jacobian, dtype=float)
+        if guess is None or jnp.shape(guess) != (3,) or jac.shape != (3, 3) or formulation != "event":
+            raise ValueError("guess_jacobian (3 x 3) needs a guess of 3 numbers and the event formulation")
+        # into the start frame: J_local = B^T J B, B = blockdiag(R(start theta), 1)
+        rot = jnp.eye(3).at[:2, :2].set(rotation(start[2]))
+        warm = (velocity_to_start_frame(jnp.asarray(guess, dtype=float), start), rot.T @ jac @ rot, jnp.asarray(True), jnp.asarray(False))
+        guess = None
     return _plan(
         body,
         jnp.asarray(goal, dtype=float),
-        jnp.asarray(start, dtype=float),
+        start,
         guess,
         solver,
         formulation,
         tol,
         int(max_iterations),
         settings,
+        warm,
     )

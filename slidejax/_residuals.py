@@ -12,7 +12,10 @@ translational velocity is rotated back to the world frame (`velocity_to_world`).
   the class for why the speed, and how the residual continues past the stop).
 
 Both return the residual divided by its tolerance, so that metres, radians and m/s are
-comparable inside one norm, and "converged" means max |residual| <= 1.
+comparable inside one norm, and "converged" means max |residual| <= 1, with a `Shot` as
+auxiliary output: the simulation behind the residual (did it stop cleanly, the final pose,
+the stop time, the solver steps), so that the planner's landing check can read the
+simulation of the returned velocity instead of running it again.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from __future__ import annotations
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from ._dynamics import SolverSettings, accelerations, integrate, simulate, speed, status_of
 from ._status import SimulationStatus
@@ -57,6 +60,19 @@ class Tolerance(eqx.Module):
         return jnp.array([self.position, self.position, self.angle])
 
 
+class Shot(eqx.Module):
+    """What a residual evaluation simulated, from the origin (start frame).
+
+    **Fields:** `ok` (the simulation ended cleanly), `pose` at its end, `stop_time`, `steps`
+    (accepted ODE steps).
+    """
+
+    ok: Bool[Array, ""]
+    pose: Float[Array, 3]
+    stop_time: Float[Array, ""]
+    steps: Int[Array, ""]
+
+
 class EventResidual(eqx.Module):
     """Final pose at the stop event minus the goal, unknowns (Xd0, Yd0, w0)."""
 
@@ -64,11 +80,17 @@ class EventResidual(eqx.Module):
     n_unknowns = 3
 
     def __call__(self, s, args):
-        """`args` = (body, goal in the start frame, Tolerance); returns (scaled residual, ok)."""
+        """`args` = (body, goal in the start frame, Tolerance); returns (scaled residual, Shot)."""
         body, goal, tol = args
         traj = simulate(body, s, settings=self.settings, adjoint=diffrax.ForwardMode())
         r = (traj.final_pose - goal) / tol.pose_scale()
-        return r, traj.status == SimulationStatus.STOPPED
+        shot = Shot(
+            ok=traj.status == SimulationStatus.STOPPED,
+            pose=traj.final_pose,
+            stop_time=traj.stop_time,
+            steps=traj.steps,
+        )
+        return r, shot
 
     def velocity(self, s):
         return s[:3]
@@ -124,7 +146,8 @@ class BoundaryValueResidual(eqx.Module):
         r = jnp.concatenate([(end[:3] - goal) / tol.pose_scale(), (q1 / tol.velocity)[None]])
         code = status_of(sol, end)
         ok = (code == SimulationStatus.STOPPED) | (code == SimulationStatus.NOT_STOPPED)
-        return r, ok
+        shot = Shot(ok=ok, pose=end[:3], stop_time=tf * sol.ts[-1], steps=sol.stats["num_accepted_steps"])
+        return r, shot
 
     def velocity(self, s):
         return s[:3]

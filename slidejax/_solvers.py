@@ -11,6 +11,8 @@ iteration is fixed (good under `vmap`, where a batch runs in lock-step):
   by n forward-mode JVP columns through the diffrax solve);
 - `FDNewton`: residual and a forward-difference Jacobian there (1 + n, eqs. 22-28);
 - `Broyden`: residual only (1), the Jacobian updated by eq. (34).
+The residual's auxiliary output is either a bool `ok` or a `Shot` (`_residuals.py`); the
+state keeps the accepted iterate's, so that a caller can read what its simulation did.
 Globalisation is backtracking across iterations: a trial that does not decrease the
 residual norm enough (or whose simulation failed) is rejected and the next trial takes half
 the step along the direction from the current point. `line_search=False` accepts every
@@ -32,6 +34,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._residuals import Shot
 from ._status import PlanStatus
 
 
@@ -46,6 +49,24 @@ class ShootingState(eqx.Module):
     count: Int[Array, ""]  # iterations taken
     history: Float[Array, " k"]  # max |scaled residual| after each iteration (NaN: unused)
     iterates: Float[Array, "k n"]  # the accepted iterate after each iteration
+    steps: Int[Array, " k"]  # ODE steps of each iteration's evaluation (-1: unused)
+    aux: Any  # the accepted iterate's auxiliary output (a `Shot` or `ok`)
+
+
+def _ok(aux):
+    return aux.ok if isinstance(aux, Shot) else aux
+
+
+def _aux_steps(aux):
+    """ODE steps behind one evaluation (summed over the points of a vmapped one)."""
+    return jnp.sum(aux.steps).astype(jnp.int32) if isinstance(aux, Shot) else jnp.asarray(0, jnp.int32)
+
+
+def secant_update(jac, s, y):
+    """Least change of `jac` with jac s = y, eq. (34). A zero step leaves `jac` as it is."""
+    ss = jnp.dot(s, s)
+    fresh = ss > 0
+    return jnp.where(fresh, jac + jnp.outer(y - jac @ s, s) / jnp.where(fresh, ss, 1.0), jac)
 
 
 def _norm(f):
@@ -57,15 +78,15 @@ def _finite(x):
 
 
 def value_and_jacobian(fn, s, args):
-    """Residual, ok flag and exact Jacobian by forward mode: n JVPs sharing one primal."""
+    """Residual, auxiliary output and exact Jacobian by forward mode: n JVPs sharing one primal."""
     n = s.shape[0]
 
     def jvp(t):
-        (f, ok), (df, _) = jax.jvp(lambda y: fn(y, args), (s,), (t,))
-        return f, df, ok
+        (f, aux), (df, _) = jax.jvp(lambda y: fn(y, args), (s,), (t,))
+        return f, df, aux
 
-    f, cols, ok = jax.vmap(jvp, out_axes=(None, 1, None))(jnp.eye(n, dtype=s.dtype))
-    return f, ok, cols
+    f, cols, aux = jax.vmap(jvp, out_axes=(None, 1, None))(jnp.eye(n, dtype=s.dtype))
+    return f, aux, cols
 
 
 def value_and_fd_jacobian(fn, s, args, rel_step):
@@ -73,9 +94,14 @@ def value_and_fd_jacobian(fn, s, args, rel_step):
     beside the base point, all n + 1 in one vmapped call (one compiled copy of the solve)."""
     h = rel_step * jnp.maximum(jnp.abs(s), 1.0)
     points = jnp.concatenate([s[None, :], s[None, :] + jnp.diag(h)])
-    fs, oks = jax.vmap(lambda y: fn(y, args))(points)
+    fs, auxs = jax.vmap(lambda y: fn(y, args))(points)
     f = fs[0]
-    return f, jnp.all(oks), ((fs[1:] - f[None, :]) / h[:, None]).T
+    aux = jax.tree_util.tree_map(lambda x: x[0], auxs)
+    if isinstance(aux, Shot):
+        aux = eqx.tree_at(lambda a: (a.ok, a.steps), aux, (jnp.all(auxs.ok), jnp.sum(auxs.steps)))
+    else:
+        aux = jnp.all(auxs)
+    return f, aux, ((fs[1:] - f[None, :]) / h[:, None]).T
 
 
 class _Shooting(optx.AbstractRootFinder):
@@ -90,8 +116,8 @@ class _Shooting(optx.AbstractRootFinder):
     _secant = False  # keep the Jacobian a rejected trial brings (a secant update is valid anyway)
     _lazy_start = False  # evaluate the start inside the first `step` (see `init`)
 
-    def _start(self, fn, s, args):
-        """(residual, ok, Jacobian, solves) at the starting point, for eager starts."""
+    def _start(self, fn, s, args, options):
+        """(residual, aux, Jacobian, solves) at the starting point, for eager starts."""
         raise NotImplementedError
 
     def _trial(self, fn, s_new, args, state, step):
@@ -101,14 +127,18 @@ class _Shooting(optx.AbstractRootFinder):
         k = int(options.get("history", 1))
         history = jnp.full((k,), jnp.nan, y.dtype)
         iterates = jnp.full((k, y.shape[0]), jnp.nan, y.dtype)
+        steps = jnp.full((k,), -1, jnp.int32)
         if self._lazy_start:
             # The first `step` evaluates y itself (a zero step, accepted unless it fails), so
             # the residual-and-Jacobian evaluation is compiled once, not twice.
             n = f_struct.shape[0]
+            aux = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), aux_struct)
             return ShootingState(
                 count=jnp.asarray(-1, jnp.int32),
                 history=history,
                 iterates=iterates,
+                steps=steps,
+                aux=aux,
                 f=jnp.zeros((n,), f_struct.dtype),
                 ok=jnp.asarray(False),
                 jac=jnp.eye(n, y.shape[0], dtype=f_struct.dtype),
@@ -117,13 +147,20 @@ class _Shooting(optx.AbstractRootFinder):
                 code=jnp.asarray(PlanStatus.CONVERGED, jnp.int32),
                 done=jnp.asarray(False),
             )
-        f, ok, jac, solves = self._start(fn, y, args)
+        f, aux, jac, solves = self._start(fn, y, args, options)
+        return self.started(y, f, aux, jac, solves, k)
+
+    def started(self, y, f, aux, jac, solves, k):
+        """The state after evaluating the starting point y (eager starts); `k` history slots."""
+        ok = _ok(aux)
         bad = ~(ok & _finite(f) & _finite(jac))
         code = jnp.where(bad, PlanStatus.SIMULATION_FAILED, PlanStatus.CONVERGED)
         return ShootingState(
             count=jnp.asarray(0, jnp.int32),
-            history=history.at[0].set(self.norm(f)),
-            iterates=iterates.at[0].set(y),
+            history=jnp.full((k,), jnp.nan, y.dtype).at[0].set(self.norm(f)),
+            iterates=jnp.full((k, y.shape[0]), jnp.nan, y.dtype).at[0].set(y),
+            steps=jnp.full((k,), -1, jnp.int32).at[0].set(_aux_steps(aux)),
+            aux=aux,
             f=f,
             ok=ok,
             jac=jac,
@@ -133,13 +170,23 @@ class _Shooting(optx.AbstractRootFinder):
             done=bad,
         )
 
-    def step(self, fn, y, args, options, state, tags):
+    def propose(self, y, state):
+        """The next trial point: (s_new, step, singular)."""
         direction = jnp.linalg.solve(state.jac, -state.f)
         singular = ~_finite(direction)
         direction = jnp.where(singular, 0.0, direction)
         step = state.step_length * direction
-        s_new = y + step
-        f_new, ok_new, jac_new, solves = self._trial(fn, s_new, args, state, step)
+        return y + step, step, singular
+
+    def step(self, fn, y, args, options, state, tags):
+        s_new, step, singular = self.propose(y, state)
+        evaluated = self._trial(fn, s_new, args, state, step)
+        y_out, new_state = self.absorb(y, state, s_new, singular, *evaluated)
+        return y_out, new_state, new_state.aux
+
+    def absorb(self, y, state, s_new, singular, f_new, aux_new, jac_new, solves):
+        """Accept or reject the evaluated trial s_new: (iterate, state)."""
+        ok_new = _ok(aux_new)
         usable = ok_new & _finite(f_new) & _finite(jac_new)
         first = state.count < 0  # the lazy start's evaluation of the starting point
         if self.line_search:
@@ -170,6 +217,8 @@ class _Shooting(optx.AbstractRootFinder):
             count=count,
             history=state.history.at[count].set(self.norm(f_out), mode="drop"),
             iterates=state.iterates.at[count].set(y_out, mode="drop"),
+            steps=state.steps.at[count].set(_aux_steps(aux_new), mode="drop"),
+            aux=jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), aux_new, state.aux),
             f=f_out,
             ok=jnp.where(accept, ok_new, state.ok),
             jac=jac_out,
@@ -178,7 +227,7 @@ class _Shooting(optx.AbstractRootFinder):
             code=code.astype(jnp.int32),
             done=singular | stalled | (code == PlanStatus.NONFINITE) | (first & ~usable),
         )
-        return y_out, new_state, new_state.ok
+        return y_out, new_state
 
     def terminate(self, fn, y, args, options, state, tags):
         converged = state.ok & (self.norm(state.f) <= self.atol)
@@ -210,8 +259,8 @@ class Newton(_Shooting):
     _lazy_start = True
 
     def _trial(self, fn, s_new, args, state, step):
-        f, ok, jac = value_and_jacobian(fn, s_new, args)
-        return f, ok, jac, 1 + s_new.shape[0]
+        f, aux, jac = value_and_jacobian(fn, s_new, args)
+        return f, aux, jac, 1 + s_new.shape[0]
 
 
 class FDNewton(_Shooting):
@@ -221,35 +270,55 @@ class FDNewton(_Shooting):
     _lazy_start = True
 
     def _trial(self, fn, s_new, args, state, step):
-        f, ok, jac = value_and_fd_jacobian(fn, s_new, args, self.fd_step)
-        return f, ok, jac, 1 + s_new.shape[0]
+        f, aux, jac = value_and_fd_jacobian(fn, s_new, args, self.fd_step)
+        return f, aux, jac, 1 + s_new.shape[0]
+
+
+def given_jacobian(options, s, f):
+    """`options["jacobian"]`, updated by the secant pairs of `options["secant"]` (earlier
+    evaluations (k, n), oldest first) and the step from the last of them to s."""
+    jac = jnp.asarray(options["jacobian"], f.dtype)
+    if "secant" in options:
+        points, values = options["secant"]
+        points = jnp.concatenate([points, s[None]])
+        values = jnp.concatenate([values, f[None]])
+        for i in range(points.shape[0] - 1):
+            jac = secant_update(jac, points[i + 1] - points[i], values[i + 1] - values[i])
+    return jac
 
 
 class Broyden(_Shooting):
     """Paper Alg. 2: the Jacobian by forward differences once (eqs. 29-30), then Broyden's
     rank-one update (eq. 34), one initial-value problem per iteration.
 
-    `initial_jacobian="exact"` seeds it with the exact autodiff Jacobian instead.
+    `initial_jacobian`: "fd" (eqs. 29-30, n more problems), "exact" (autodiff), or "given":
+    `options["jacobian"]`, supplied by the caller (the planner's closed-form model or a
+    solved neighbour's Jacobian), which costs no problem at all. With `options["secant"]` =
+    (points (k, n), residuals (k, n)), earlier evaluations oldest first (the planner's guess
+    rounds), the start also takes the secant pairs of consecutive points, ending at s0.
     """
 
     initial_jacobian: str = eqx.field(static=True, default="fd")
     _secant = True
 
     def __check_init__(self):
-        if self.initial_jacobian not in ("fd", "exact"):
+        if self.initial_jacobian not in ("fd", "exact", "given"):
             raise ValueError(
-                f"Broyden initial_jacobian must be 'fd' or 'exact', got {self.initial_jacobian!r}"
+                f"Broyden initial_jacobian must be 'fd', 'exact' or 'given', got {self.initial_jacobian!r}"
             )
 
-    def _start(self, fn, s, args):
+    def _start(self, fn, s, args, options):
+        if self.initial_jacobian == "given":
+            if "jacobian" not in options:
+                raise ValueError('Broyden(initial_jacobian="given") needs options={"jacobian": J0}')
+            f, aux = fn(s, args)
+            return f, aux, given_jacobian(options, s, f), 1
         if self.initial_jacobian == "exact":
-            f, ok, jac = value_and_jacobian(fn, s, args)
+            f, aux, jac = value_and_jacobian(fn, s, args)
         else:
-            f, ok, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
-        return f, ok, jac, 1 + s.shape[0]
+            f, aux, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
+        return f, aux, jac, 1 + s.shape[0]
 
     def _trial(self, fn, s_new, args, state, step):
-        f, ok = fn(s_new, args)
-        y = f - state.f  # eq. (33)
-        jac = state.jac + jnp.outer(y - state.jac @ step, step) / jnp.dot(step, step)  # eq. (34)
-        return f, ok, jac, 1
+        f, aux = fn(s_new, args)
+        return f, aux, secant_update(state.jac, step, f - state.f), 1  # eqs. (33)-(34)

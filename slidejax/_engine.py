@@ -1,0 +1,153 @@
+"""The batch engine: waves of warm-started chunks, run side by side, reassembled in order.
+
+`run_waves` takes validated numpy inputs from `plan_batch` and returns every row's `Plan`
+fields. It decides which rows go in which wave (`_warm.py`), sorts a wave's rows by their
+expected cost so that the lanes of a chunk finish together, pads and cuts chunks
+(`_chunk.py`), runs them (`_pool.py`), retries warm-started rows that failed, reports
+finished input ranges in order, and counts lane utilisation.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from . import _warm
+from ._chunk import blank, solve_chunk
+from ._planner import ROUNDS
+from ._pool import in_threads, in_workers
+from ._status import PlanStatus
+
+
+class _Run:
+    """Results so far, what has been reported, and the step accounting of one batch."""
+
+    def __init__(self, n, k, n_unknowns, chunk, on_chunk, bar, stats):
+        self.out = blank(n, k, n_unknowns, ROUNDS + k)
+        self.final = np.zeros(n, bool)
+        self.n, self.chunk, self.on_chunk, self.bar, self.stats = n, chunk, on_chunk, bar, stats
+        self.reported = 0
+        if stats is not None:
+            stats.update(useful_steps=0, executed_steps=0, chunks=0, waves=0, retried=0)
+
+    def count(self, piece, rows, warm):
+        """Lane utilisation of one chunk: useful steps over steps its lock-step executed.
+
+        Under `vmap` every lane runs every phase (guess rounds, then evaluations) until the
+        slowest lane is done; a lane that has finished keeps re-simulating its last point,
+        so it is counted at its last evaluation's steps for the phases after it.
+        """
+        if self.stats is None:
+            return
+        steps = piece["steps"].astype(np.int64)
+        if warm:
+            steps = steps[:, ROUNDS:]
+        filled = steps.copy()
+        for j in range(1, filled.shape[1]):
+            filled[:, j] = np.where(filled[:, j] < 0, filled[:, j - 1], filled[:, j])
+        phases = int(np.max(np.sum(steps >= 0, axis=1)))
+        executed = filled.shape[0] * int(np.sum(np.max(np.maximum(filled[:, :phases], 0), axis=0)))
+        self.stats["useful_steps"] += int(np.sum(np.maximum(steps[:rows], 0)))
+        self.stats["executed_steps"] += executed
+        self.stats["chunks"] += 1
+
+    def store(self, rows, piece, keep):
+        for name, arr in self.out.items():
+            arr[rows[keep]] = piece[name][: rows.size][keep]
+
+    def report(self):
+        """Hand `on_chunk` every finished input range of `chunk` rows, in input order."""
+        while self.reported < self.n:
+            e = min(self.reported + self.chunk, self.n)
+            if not np.all(self.final[self.reported : e]):
+                return
+            if self.on_chunk is not None:
+                from ._planner import Plan
+
+                self.on_chunk(self.reported, Plan(**{k: v[self.reported : e] for k, v in self.out.items()}))
+            if self.bar is not None:
+                self.bar.update(e - self.reported)
+            self.reported = e
+
+
+def _warm_inputs(run, rows, solved, goals_local, starts, length):
+    """(velocities, Jacobians, expected cost) for `rows` from their nearest solved rows."""
+    out = run.out
+    anchors = solved[np.asarray(out["converged"])[solved]]
+    if anchors.size == 0:
+        return None, None
+    near = anchors[_warm.nearest(goals_local[rows], goals_local[anchors], length)]
+    v_anchor = _warm.velocity_start_frame(out["velocity"][near], starts[near])
+    v, jac = _warm.predict(goals_local[rows], goals_local[near], v_anchor, out["jacobian"][near])
+    cost = np.sum(np.maximum(out["steps"][near], 0), axis=1)
+    return (v, jac), cost
+
+
+def _chunks(rows, chunk, goals, starts, host_body, batched, warm, exact):
+    tasks, spans = [], []
+    for s in range(0, rows.size, chunk):
+        src = rows[s : s + chunk]
+        pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
+        full = src[pad]
+        body_rows = jax.tree_util.tree_map(lambda x: x[full], host_body) if batched else None
+        w = None if warm is None else (warm[0][s : s + chunk][pad], warm[1][s : s + chunk][pad])
+        tasks.append((goals[full], starts[full], body_rows, w, exact))
+        spans.append(src)
+    return tasks, spans
+
+
+def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_waves, run):
+    """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave)."""
+    host_body, batched, config = payload
+    valid = np.flatnonzero(good)
+    run.final[~good] = True
+    if valid.size == 0:
+        run.report()
+        return run.out
+    goals_local = _warm.start_frame(goals, starts)
+    if plan_waves is None:
+        schedule = [valid]
+    else:
+        schedule = _warm.waves(valid, plan_waves[0], plan_waves[1])
+
+    def execute(rows, warm, exact):
+        tasks, spans = _chunks(rows, chunk, goals, starts, host_body, batched, warm, exact)
+        if workers > 1 and len(tasks) > 1:
+            results = in_workers(payload, tasks, workers)
+        else:
+            results = in_threads(lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads)
+        for src, piece in zip(spans, results):
+            run.count(piece, src.size, warm is not None)
+            run.store(src, piece, np.ones(src.size, bool))
+        if run.stats is not None:
+            run.stats["waves"] += 1
+
+    solved = np.zeros(0, np.int64)
+    for k, rows in enumerate(schedule):
+        warm, cost = (None, None) if k == 0 else _warm_inputs(run, rows, solved, goals_local, starts, plan_waves[2])
+        if warm is not None:
+            order = np.argsort(cost, kind="stable")  # similar lanes share a chunk
+            rows, warm = rows[order], (warm[0][order], warm[1][order])
+        exact = k < len(schedule) - 1  # these rows will warm-start others
+        execute(rows, warm, exact)
+        if warm is not None:
+            failed = rows[~run.out["converged"][rows]]
+            if failed.size:  # once more from the automatic guess, counting both attempts
+                spent = run.out["ode_solves"][failed].copy()
+                tried = run.out["iterations"][failed].copy()
+                execute(failed, None, exact)
+                run.out["ode_solves"][failed] += spent
+                run.out["iterations"][failed] += tried
+                if run.stats is not None:
+                    run.stats["retried"] += int(failed.size)
+        solved = np.concatenate([solved, rows])
+        run.final[rows] = True
+        run.report()
+    return run.out
+
+
+def new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats):
+    return _Run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
+
+
+__all__ = ["run_waves", "new_run", "PlanStatus"]
