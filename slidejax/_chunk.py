@@ -28,7 +28,7 @@ def _plan_chunk(body, goals, starts, warm, method, formulation, tol, max_iterati
     TRACES["chunk"] += 1
 
     def one(b, goal, start, v, jac):
-        return _plan(b, goal, start, None, method, formulation, tol, max_iterations, settings, (v, jac, warm[2], warm[3]))
+        return _plan(b, goal, start, None, method, formulation, tol, max_iterations, settings, (v, jac, warm[2]))
 
     body_axis = eqx.if_array(0) if body_batched else None
     return eqx.filter_vmap(one, in_axes=(body_axis, 0, 0, 0, 0))(body, goals, starts, warm[0], warm[1])
@@ -58,10 +58,10 @@ def blank(m: int, k: int, n_unknowns: int, m_steps: int) -> dict:
 def solve_chunk(host_body, batched, config, mesh, task) -> dict:
     """One padded chunk through the compiled planner; numpy fields.
 
-    `task` = (goals, starts, body rows or None, warm or None, exact): warm = (velocities,
-    Jacobians), start frame, one per row; `exact`: report exact Jacobians at the answers.
+    `task` = (goals, starts, body rows or None, warm or None): warm = (velocities,
+    Jacobians), start frame, one per row.
     """
-    goals, starts, body_rows, warm, exact = task
+    goals, starts, body_rows, warm = task
     body = body_rows if batched else host_body
     n = goals.shape[0]
     if warm is None:
@@ -69,7 +69,7 @@ def solve_chunk(host_body, batched, config, mesh, task) -> dict:
     else:
         warm = (warm[0], warm[1], True)
     args = (jnp.asarray(goals), jnp.asarray(starts))
-    flag = (jnp.asarray(warm[2]), jnp.asarray(bool(exact)))
+    flag = (jnp.asarray(warm[2]),)
     vj = (jnp.asarray(warm[0]), jnp.asarray(warm[1]))
     if mesh is not None:
         rows = NamedSharding(mesh, PartitionSpec("goals"))

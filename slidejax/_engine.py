@@ -9,14 +9,19 @@ finished input ranges in order, and counts lane utilisation.
 
 from __future__ import annotations
 
+import threading
+
 import jax
 import numpy as np
 
-from . import _warm
+from . import _lanes, _warm
 from ._chunk import blank, solve_chunk
 from ._planner import ROUNDS
 from ._pool import in_threads, in_workers
+from ._solvers import FDNewton, Newton
 from ._status import PlanStatus
+
+LANE_CALLS = 1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
 
 
 class _Run:
@@ -83,7 +88,7 @@ def _warm_inputs(run, rows, solved, goals_local, starts, length):
     return (v, jac), cost
 
 
-def _chunks(rows, chunk, goals, starts, host_body, batched, warm, exact):
+def _chunks(rows, chunk, goals, starts, host_body, batched, warm):
     tasks, spans = [], []
     for s in range(0, rows.size, chunk):
         src = rows[s : s + chunk]
@@ -91,13 +96,30 @@ def _chunks(rows, chunk, goals, starts, host_body, batched, warm, exact):
         full = src[pad]
         body_rows = jax.tree_util.tree_map(lambda x: x[full], host_body) if batched else None
         w = None if warm is None else (warm[0][s : s + chunk][pad], warm[1][s : s + chunk][pad])
-        tasks.append((goals[full], starts[full], body_rows, w, exact))
+        tasks.append((goals[full], starts[full], body_rows, w))
         spans.append(src)
     return tasks, spans
 
 
+def _exact_jacobians(payload, rows, goals_local, starts, chunk, run):
+    """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start)."""
+    host_body, _, config = payload
+    rows = rows[run.out["converged"][rows]]
+    for s in range(0, rows.size, chunk):
+        src = rows[s : s + chunk]
+        pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
+        v = _warm.velocity_start_frame(run.out["velocity"][src[pad]], starts[src[pad]])
+        jac = np.asarray(_lanes.exact_jacobians(host_body, goals_local[src[pad]], v, config))
+        run.out["jacobian"][src] = jac[: src.size]
+        run.out["ode_solves"][src] += 4
+
+
 def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_waves, run):
-    """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave)."""
+    """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave).
+
+    The event formulation on one process runs through continuous batching (`_lanes.py`);
+    the boundary-value formulation, worker processes and device meshes through chunks.
+    """
     host_body, batched, config = payload
     valid = np.flatnonzero(good)
     run.final[~good] = True
@@ -105,41 +127,59 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
         run.report()
         return run.out
     goals_local = _warm.start_frame(goals, starts)
-    if plan_waves is None:
-        schedule = [valid]
-    else:
-        schedule = _warm.waves(valid, plan_waves[0], plan_waves[1])
+    schedule = [valid] if plan_waves is None else _warm.waves(valid, plan_waves[0], plan_waves[1])
+    lanes = config[1] == "event" and workers <= 1 and mesh is None and not batched
+    lock = threading.Lock()
 
-    def execute(rows, warm, exact):
-        tasks, spans = _chunks(rows, chunk, goals, starts, host_body, batched, warm, exact)
-        if workers > 1 and len(tasks) > 1:
-            results = in_workers(payload, tasks, workers)
+    def done(rows, fields):
+        with lock:
+            for name, arr in run.out.items():
+                arr[rows] = fields[name]
+
+    def execute(rows, warm):
+        if lanes:
+            parts = [np.arange(i, rows.size, threads) for i in range(min(threads, rows.size))]
+
+            def job(idx):
+                w = None if warm is None else (warm[0][idx], warm[1][idx])
+                _lanes.run_lanes(
+                    host_body, config, rows[idx], goals, starts, w, chunk, LANE_CALLS, done, run.stats, lock
+                )
+
+            list(in_threads(job, parts, threads))
         else:
-            results = in_threads(lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads)
-        for src, piece in zip(spans, results):
-            run.count(piece, src.size, warm is not None)
-            run.store(src, piece, np.ones(src.size, bool))
+            tasks, spans = _chunks(rows, chunk, goals, starts, host_body, batched, warm)
+            if workers > 1 and len(tasks) > 1:
+                results = in_workers(payload, tasks, workers)
+            else:
+                results = in_threads(lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads)
+            for src, piece in zip(spans, results):
+                run.count(piece, src.size, warm is not None)
+                run.store(src, piece, np.ones(src.size, bool))
         if run.stats is not None:
             run.stats["waves"] += 1
 
     solved = np.zeros(0, np.int64)
     for k, rows in enumerate(schedule):
-        warm, cost = (None, None) if k == 0 else _warm_inputs(run, rows, solved, goals_local, starts, plan_waves[2])
-        if warm is not None:
-            order = np.argsort(cost, kind="stable")  # similar lanes share a chunk
-            rows, warm = rows[order], (warm[0][order], warm[1][order])
-        exact = k < len(schedule) - 1  # these rows will warm-start others
-        execute(rows, warm, exact)
+        warm = None
+        if k > 0:
+            warm, cost = _warm_inputs(run, rows, solved, goals_local, starts, plan_waves[2])
+            if warm is not None:
+                order = np.argsort(cost, kind="stable")  # similar lanes share a chunk
+                rows, warm = rows[order], (warm[0][order], warm[1][order])
+        execute(rows, warm)
         if warm is not None:
             failed = rows[~run.out["converged"][rows]]
             if failed.size:  # once more from the automatic guess, counting both attempts
                 spent = run.out["ode_solves"][failed].copy()
                 tried = run.out["iterations"][failed].copy()
-                execute(failed, None, exact)
+                execute(failed, None)
                 run.out["ode_solves"][failed] += spent
                 run.out["iterations"][failed] += tried
                 if run.stats is not None:
                     run.stats["retried"] += int(failed.size)
+        if k < len(schedule) - 1 and not isinstance(config[0], (Newton, FDNewton)):
+            _exact_jacobians(payload, rows, goals_local, starts, chunk, run)
         solved = np.concatenate([solved, rows])
         run.final[rows] = True
         run.report()

@@ -27,7 +27,7 @@ from ._residuals import (
     velocity_to_start_frame,
     velocity_to_world,
 )
-from ._solvers import Broyden, FDNewton, Newton, _Shooting, value_and_jacobian
+from ._solvers import Broyden, FDNewton, Newton, _Shooting
 from ._status import PlanStatus, SimulationStatus
 
 METHODS = {
@@ -84,8 +84,7 @@ def _spin_deceleration(body):
     return body.mu * body.g * moment / body.inertia
 
 
-import os
-ROUNDS = int(os.environ.get('SJ_ROUNDS', 2))  # guess rounds of the automatic guess
+ROUNDS = 2  # guess rounds of the automatic guess
 
 
 def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(), rounds: int = ROUNDS):
@@ -104,6 +103,22 @@ def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(),
     (0.05-3 m, -3..3 rad, mu 0.2-1, the paper's four bodies), and from the closed forms
     alone (`rounds=0`) on all of 900, with one iteration more on average.
     """
+    v0, stop_time = closed_form(body, goal_local)
+
+    def scan_round(carry, _):
+        velocity, _ = carry
+        traj = simulate(body, velocity, settings=settings, adjoint=diffrax.ForwardMode())  # no gradient here
+        out = rescale(goal_local, velocity, traj.final_pose, traj.stop_time)
+        return out, (velocity, traj.final_pose, traj.steps.astype(jnp.int32))
+
+    # One compiled copy of the simulation serves every round.
+    (velocity, stop_time), (tried, reached, steps) = jax.lax.scan(scan_round, (v0, stop_time), None, rounds)
+    velocity = jnp.where(jnp.all(jnp.isfinite(velocity)), velocity, 0.0)
+    return GuessRounds(velocity, stop_time, rounds, tried, reached, steps)
+
+
+def closed_form(body, goal_local):
+    """The decoupled closed forms of `initial_guess`: (velocity, stop time), start frame."""
     d = goal_local[:2]
     dist = jnp.sqrt(jnp.sum(d**2))
     direction = jnp.where(dist > 0, d / jnp.where(dist > 0, dist, 1.0), jnp.array([1.0, 0.0]))
@@ -112,36 +127,24 @@ def initial_guess(body, goal_local, settings: SolverSettings = SolverSettings(),
     alpha = _spin_deceleration(body)
     w = jnp.sign(dth) * jnp.sqrt(2 * alpha * jnp.abs(dth))
     stop_time = jnp.maximum(jnp.sqrt(jnp.sum(v**2)) / (body.mu * body.g), jnp.abs(w) / alpha)
+    return jnp.concatenate([v, w[None]]), stop_time
 
-    def ratio(want, got):
-        ok = (jnp.abs(got) > 0) & (jnp.sign(got) == jnp.sign(want)) & (jnp.abs(want) > 0)
-        r = jnp.where(ok, want / jnp.where(ok, got, 1.0), 1.0)
-        return jnp.sqrt(r)
 
-    def refine(_, carry):
-        velocity, _, _, _, _ = carry
-        v, w = velocity[:2], velocity[2]
-        traj = simulate(body, velocity, settings=settings, adjoint=diffrax.ForwardMode())  # no gradient here
-        reached = traj.final_pose
-        got = jnp.sqrt(jnp.sum(reached[:2] ** 2))
-        turn = jnp.arctan2(reached[0] * d[1] - reached[1] * d[0], jnp.dot(reached[:2], d))
-        turn = jnp.where((got > 0) & (dist > 0), turn, 0.0)
-        scale, spin = ratio(dist, got), ratio(dth, reached[2])
-        v = scale * (rotation(turn) @ v)
-        t = traj.stop_time * jnp.maximum(scale, spin)
-        return jnp.concatenate([v, (w * spin)[None]]), t, velocity, reached, traj.steps.astype(jnp.int32)
+def _ratio(want, got):
+    ok = (jnp.abs(got) > 0) & (jnp.sign(got) == jnp.sign(want)) & (jnp.abs(want) > 0)
+    return jnp.sqrt(jnp.where(ok, want / jnp.where(ok, got, 1.0), 1.0))
 
-    # One compiled copy of the simulation serves every round.
-    v0 = jnp.concatenate([v, w[None]])
-    carry = (v0, stop_time, v0, jnp.zeros(3), jnp.asarray(0, jnp.int32))
 
-    def scan_round(carry, _):
-        out = refine(0, carry)
-        return out, (out[2], out[3], out[4])
-
-    (velocity, stop_time, _, _, _), (tried, reached, steps) = jax.lax.scan(scan_round, carry, None, rounds)
-    velocity = jnp.where(jnp.all(jnp.isfinite(velocity)), velocity, 0.0)
-    return GuessRounds(velocity, stop_time, rounds, tried, reached, steps)
+def rescale(goal_local, velocity, reached, stop_time):
+    """One round of `initial_guess`: turn and rescale `velocity`, which slid to `reached`."""
+    d, dth = goal_local[:2], goal_local[2]
+    dist = jnp.sqrt(jnp.sum(d**2))
+    got = jnp.sqrt(jnp.sum(reached[:2] ** 2))
+    turn = jnp.arctan2(reached[0] * d[1] - reached[1] * d[0], jnp.dot(reached[:2], d))
+    turn = jnp.where((got > 0) & (dist > 0), turn, 0.0)
+    scale, spin = _ratio(dist, got), _ratio(dth, reached[2])
+    v = scale * (rotation(turn) @ velocity[:2])
+    return jnp.concatenate([v, (velocity[2] * spin)[None]]), stop_time * jnp.maximum(scale, spin)
 
 
 class GuessRounds(eqx.Module):
@@ -235,12 +238,9 @@ def _implicit(settings):
 
 @eqx.filter_jit
 def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, settings, warm=None):
-    """One plan, traced. `warm` = (velocity, Jacobian of the final pose in it, use, exact):
-    a start frame warm start (from a solved neighbouring goal) that replaces the automatic
-    guess where `use` is true; where `exact` is true, a Broyden plan's `jacobian` is the
-    exact one at the answer (n + 1 more problems), for goals that will warm-start others.
-    The flags are one for a whole vmapped chunk, so `lax.cond` stays a branch: a warm chunk
-    runs no guess rounds."""
+    """One plan, traced. `warm` = (velocity, Jacobian of the final pose in it, use): a start
+    frame warm start (from a solved neighbouring goal) that replaces the automatic guess
+    where `use` is true (one flag for a whole vmapped chunk, so `lax.cond` stays a branch)."""
     residual = FORMULATIONS[formulation](settings)
     goal_local = to_start_frame(goal, start)
     sg_body, sg_goal = jax.lax.stop_gradient((body, goal_local))
@@ -284,10 +284,18 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
     dyn, static = eqx.partition(body, eqx.is_inexact_array)
     v_local = _implicit(settings)(goal_local, dyn, static, v_star)
     velocity = velocity_to_world(v_local, start)
-    # The landing check. The solver's accepted iterate is v_star and its `Shot` is the
-    # simulation of exactly v_star from the origin; the problem is invariant under rigid
-    # motions, so the same slide from `start` is that pose moved onto the start frame. It is
-    # a simulation of the returned velocity, not a second one.
+    return outcome(method, tol, goal, start, sol.value, velocity, state, guess_solves, guess_steps)
+
+
+def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_steps) -> Plan:
+    """The `Plan` of a finished root find: iterate y, world `velocity`, solver `state`.
+
+    The landing check. The solver's accepted iterate is y and its `Shot` is the simulation
+    of exactly y from the origin; the problem is invariant under rigid motions, so the same
+    slide from `start` is that pose moved onto the start frame. It is a simulation of the
+    returned velocity, not a second one.
+    """
+    scale = tol.pose_scale()
     shot = state.aux
     pose_local = shot.pose
     pose = jnp.concatenate([start[:2] + rotation(start[2]) @ pose_local[:2], start[2:3] + pose_local[2:3]])
@@ -302,30 +310,23 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
         jnp.where(
             state.done,
             state.code,
-            jnp.where(jnp.all(jnp.isfinite(sol.value)), PlanStatus.MAX_ITERATIONS, PlanStatus.NONFINITE),
+            jnp.where(jnp.all(jnp.isfinite(y)), PlanStatus.MAX_ITERATIONS, PlanStatus.NONFINITE),
         ),
     )
     code = jnp.where(~solved & (code == PlanStatus.CONVERGED), PlanStatus.MAX_ITERATIONS, code)
-    jac, extra = state.jac * scale[: state.jac.shape[0], None], jnp.asarray(0, jnp.int32)
-    if warm is not None and not isinstance(method, (Newton, FDNewton)) and formulation == "event":
-
-        def exact(_):
-            _, _, j = value_and_jacobian(residual, jax.lax.stop_gradient(v_star), (sg_body, sg_goal, tol))
-            return j * scale[:, None], jnp.asarray(1 + v_star.shape[0], jnp.int32)
-
-        jac, extra = jax.lax.cond(warm[3], exact, lambda _: (jac, extra), None)
+    n = state.jac.shape[0]
     return Plan(
         velocity=velocity,
         stop_time=jax.lax.stop_gradient(shot.stop_time),
         converged=code == PlanStatus.CONVERGED,
         iterations=state.count,
-        ode_solves=state.ode_solves + guess_solves + extra,
+        ode_solves=state.ode_solves + guess_solves,
         residual=jnp.max(jnp.abs(error)),
         status=code.astype(jnp.int32),
         final_pose=final_pose,
         history=state.history,
         iterates=state.iterates,
-        jacobian=jax.lax.stop_gradient(jac),
+        jacobian=jax.lax.stop_gradient(state.jac * jnp.append(scale, tol.velocity)[:n, None]),
         steps=jnp.concatenate([guess_steps, state.steps]),
     )
 
@@ -346,7 +347,7 @@ def _automatic_start(body, goal_local, settings, warm):
 
     def warm_start(_):
         # zero secant steps (s_prev = s0) leave the neighbour's Jacobian as it is
-        steps = jnp.zeros((ROUNDS,), jnp.int32)
+        steps = jnp.full((ROUNDS,), -1, jnp.int32)
         same = jnp.broadcast_to(v, (ROUNDS, 3)), jnp.broadcast_to(goal_local, (ROUNDS, 3))
         return v, jnp.zeros(()), jac, same, jnp.asarray(0), steps
 
@@ -422,7 +423,7 @@ def plan(
             raise ValueError("guess_jacobian (3 x 3) needs a guess of 3 numbers and the event formulation")
         # into the start frame: J_local = B^T J B, B = blockdiag(R(start theta), 1)
         rot = jnp.eye(3).at[:2, :2].set(rotation(start[2]))
-        warm = (velocity_to_start_frame(jnp.asarray(guess, dtype=float), start), rot.T @ jac @ rot, jnp.asarray(True), jnp.asarray(False))
+        warm = (velocity_to_start_frame(jnp.asarray(guess, dtype=float), start), rot.T @ jac @ rot, jnp.asarray(True))
         guess = None
     return _plan(
         body,

@@ -120,35 +120,44 @@ class _Shooting(optx.AbstractRootFinder):
         """(residual, aux, Jacobian, solves) at the starting point, for eager starts."""
         raise NotImplementedError
 
-    def _trial(self, fn, s_new, args, state, step):
+    def evaluate(self, fn, s, args):
+        """(residual, aux, Jacobian or None, problems solved) at s: one trial's evaluation."""
         raise NotImplementedError
+
+    def update(self, state, step, f_new, jac_new):
+        """The Jacobian after a trial: the evaluated one (Newton) or a secant update."""
+        return jac_new
+
+    def _trial(self, fn, s_new, args, state, step):
+        f, aux, jac, solves = self.evaluate(fn, s_new, args)
+        return f, aux, self.update(state, step, f, jac), solves
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         k = int(options.get("history", 1))
-        history = jnp.full((k,), jnp.nan, y.dtype)
-        iterates = jnp.full((k, y.shape[0]), jnp.nan, y.dtype)
-        steps = jnp.full((k,), -1, jnp.int32)
         if self._lazy_start:
             # The first `step` evaluates y itself (a zero step, accepted unless it fails), so
             # the residual-and-Jacobian evaluation is compiled once, not twice.
-            n = f_struct.shape[0]
-            aux = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), aux_struct)
-            return ShootingState(
-                count=jnp.asarray(-1, jnp.int32),
-                history=history,
-                iterates=iterates,
-                steps=steps,
-                aux=aux,
-                f=jnp.zeros((n,), f_struct.dtype),
-                ok=jnp.asarray(False),
-                jac=jnp.eye(n, y.shape[0], dtype=f_struct.dtype),
-                step_length=jnp.asarray(0.0, f_struct.dtype),
-                ode_solves=jnp.asarray(0, jnp.int32),
-                code=jnp.asarray(PlanStatus.CONVERGED, jnp.int32),
-                done=jnp.asarray(False),
-            )
+            return self.lazy_state(y, f_struct, aux_struct, k)
         f, aux, jac, solves = self._start(fn, y, args, options)
         return self.started(y, f, aux, jac, solves, k)
+
+    def lazy_state(self, y, f_struct, aux_struct, k):
+        """The state before anything is evaluated (count -1, step length 0)."""
+        n = f_struct.shape[0]
+        return ShootingState(
+            count=jnp.asarray(-1, jnp.int32),
+            history=jnp.full((k,), jnp.nan, y.dtype),
+            iterates=jnp.full((k, y.shape[0]), jnp.nan, y.dtype),
+            steps=jnp.full((k,), -1, jnp.int32),
+            aux=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), aux_struct),
+            f=jnp.zeros((n,), f_struct.dtype),
+            ok=jnp.asarray(False),
+            jac=jnp.eye(n, y.shape[0], dtype=f_struct.dtype),
+            step_length=jnp.asarray(0.0, f_struct.dtype),
+            ode_solves=jnp.asarray(0, jnp.int32),
+            code=jnp.asarray(PlanStatus.CONVERGED, jnp.int32),
+            done=jnp.asarray(False),
+        )
 
     def started(self, y, f, aux, jac, solves, k):
         """The state after evaluating the starting point y (eager starts); `k` history slots."""
@@ -258,9 +267,9 @@ class Newton(_Shooting):
 
     _lazy_start = True
 
-    def _trial(self, fn, s_new, args, state, step):
-        f, aux, jac = value_and_jacobian(fn, s_new, args)
-        return f, aux, jac, 1 + s_new.shape[0]
+    def evaluate(self, fn, s, args):
+        f, aux, jac = value_and_jacobian(fn, s, args)
+        return f, aux, jac, 1 + s.shape[0]
 
 
 class FDNewton(_Shooting):
@@ -269,9 +278,9 @@ class FDNewton(_Shooting):
 
     _lazy_start = True
 
-    def _trial(self, fn, s_new, args, state, step):
-        f, aux, jac = value_and_fd_jacobian(fn, s_new, args, self.fd_step)
-        return f, aux, jac, 1 + s_new.shape[0]
+    def evaluate(self, fn, s, args):
+        f, aux, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
+        return f, aux, jac, 1 + s.shape[0]
 
 
 def given_jacobian(options, s, f):
@@ -319,6 +328,9 @@ class Broyden(_Shooting):
             f, aux, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)
         return f, aux, jac, 1 + s.shape[0]
 
-    def _trial(self, fn, s_new, args, state, step):
-        f, aux = fn(s_new, args)
-        return f, aux, secant_update(state.jac, step, f - state.f), 1  # eqs. (33)-(34)
+    def evaluate(self, fn, s, args):
+        f, aux = fn(s, args)
+        return f, aux, None, 1
+
+    def update(self, state, step, f_new, jac_new):
+        return secant_update(state.jac, step, f_new - state.f)  # eqs. (33)-(34)
