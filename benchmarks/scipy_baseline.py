@@ -1,13 +1,17 @@
 """What a user would write without slidejax: the same model and algorithm in NumPy + SciPy.
 
-Same friction model (the body's own node cloud: `nodes`, `node_mass`, `node_smoothing2`,
-summed exactly as in `slidejax._friction.node_sum`), the same stop event (speed
-sqrt(Xd^2 + Yd^2 + (w L)^2) falls to `stop_speed`), `solve_ivp` with the same rtol/atol
-(RK45, the 5(4) pair closest to diffrax's Tsit5, or DOP853), the same physics-based
+Same physics, exact friction: the closed-form edge integrals of `slidejax.EdgeIntegrals`
+(written again here in NumPy), with the body-fixed Gauss cloud only near pure translation
+(the instantaneous centre beyond 20 body radii), the same stop event (speed
+sqrt(Xd^2 + Yd^2 + (w L)^2) falls to `stop_speed`), `solve_ivp` (RK45, the 5(4) pair
+closest to diffrax's Tsit5, or DOP853) with a terminal event, the same physics-based
 initial guess as `slidejax.initial_guess`, and `scipy.optimize.root(method="hybr")` on the
 same scaled residual (final pose - goal) / tolerance. hybr stops on a relative step size
 (`xtol`); to be fair to it, the residual function also ends the search as soon as a trial
 lands within tolerance, which is the planner's own stopping rule.
+
+`simulate(..., rtol=1e-11, method="DOP853")` is also the independent integrator that
+`batch_throughput.py` re-simulates plans with.
 
     body_np = body_to_numpy(slidejax.Body.polygon(...))
     velocity, converged, nfev = plan_scipy(body_np, goal)
@@ -21,26 +25,61 @@ from scipy.optimize import root
 
 
 def body_to_numpy(body) -> dict:
-    """The fields the model needs, as NumPy (float64)."""
-    names = ("nodes", "node_mass", "node_smoothing2", "mass", "inertia", "radius", "mu", "g")
-    return {k: np.asarray(getattr(body, k), dtype=np.float64) for k in names}
+    """The fields the model needs, as NumPy (float64): the outline's edges and, for the
+    near-translation branch, the order-3 Gauss cloud of the same polygon."""
+    import slidejax as sj
+
+    twin = sj.Body.polygon(np.asarray(body.outlines[0]), 1.0, 0.5, 9.8, friction=sj.EdgeIntegrals(fallback_order=3))
+    out = {k: np.asarray(getattr(body, k), dtype=np.float64) for k in ("mass", "inertia", "radius", "mu", "g")}
+    # the twin has density 1: rescale its node masses and edge densities to this body's mass
+    ratio = out["mass"] / float(twin.mass)
+    out["nodes"] = np.asarray(twin.nodes)  # body frame: the same polygon, the same COM
+    out["node_mass"] = np.asarray(twin.node_mass) * ratio
+    out["edges"] = np.asarray(twin.edges)
+    out["edge_density"] = np.asarray(twin.edge_density) * ratio
+    # the guess's spin deceleration, int rho |r| dA, on this body's own cloud (as slidejax's)
+    out["spin_moment"] = float(np.sum(np.asarray(body.node_mass) * np.hypot(*np.asarray(body.nodes).T)))
+    return out
+
+
+def _edge_integrals(edges, density, c):
+    """sum_e rho_e n_e L_e and (1/3) sum_e rho_e h_e L_e, L_e = int_e |r - c| ds (see EdgeIntegrals)."""
+    a, b = edges[:, 0, :] - c, edges[:, 1, :] - c
+    d = b - a
+    length = np.hypot(d[:, 0], d[:, 1])
+    t = d / length[:, None]
+    n = np.stack([t[:, 1], -t[:, 0]], axis=-1)
+    x1 = np.sum(a * t, axis=-1)
+    x2 = x1 + length
+    h = np.sum(a * n, axis=-1)
+    r1, r2 = np.sqrt(x1**2 + h**2), np.sqrt(x2**2 + h**2)
+    ah = np.abs(h)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_term = np.where(ah > 0, h**2 * (np.arcsinh(x2 / ah) - np.arcsinh(x1 / ah)), 0.0)
+    line = 0.5 * (x2 * r2 - x1 * r1 + log_term)
+    return np.sum((density * line)[:, None] * n, axis=0), np.sum(density * h * line) / 3.0
 
 
 def accelerations(b, theta, v):
-    """Eqs. (1)-(8) on the node cloud, with the planner's smoothing of |v_i| near the centre."""
+    """Eqs. (1)-(8), exact: edge closed forms about the instantaneous centre, the Gauss
+    cloud when the centre is beyond 20 radii (near pure translation)."""
     c, s = np.cos(theta), np.sin(theta)
     vbx, vby, w = c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]
-    x, y = b["nodes"][:, 0], b["nodes"][:, 1]
-    ux, uy = vbx - w * y, vby + w * x
-    sq = ux * ux + uy * uy
-    d2 = b["node_smoothing2"] * w * w
-    if w != 0.0:
-        sq = sq + d2 * np.exp(-sq / d2)
-    with np.errstate(divide="ignore"):
-        inv = np.where(sq > 0, 1.0 / np.sqrt(np.where(sq > 0, sq, 1.0)), 0.0)
-    mw = b["node_mass"] * inv
     k = -b["mu"] * b["g"]
-    fx, fy, t = k * mw @ ux, k * mw @ uy, k * mw @ (x * uy - y * ux)
+    if vbx * vbx + vby * vby >= (20.0 * b["radius"] * w) ** 2:
+        x, y = b["nodes"][:, 0], b["nodes"][:, 1]
+        ux, uy = vbx - w * y, vby + w * x
+        sq = ux * ux + uy * uy
+        with np.errstate(divide="ignore"):
+            inv = np.where(sq > 0, 1.0 / np.sqrt(np.where(sq > 0, sq, 1.0)), 0.0)
+        mw = b["node_mass"] * inv
+        fx, fy, t = k * mw @ ux, k * mw @ uy, k * mw @ (x * uy - y * ux)
+    else:
+        centre = np.array([-vby, vbx]) / w
+        grad, dist = _edge_integrals(b["edges"], b["edge_density"], centre)
+        sign = np.sign(w)
+        fx, fy = k * sign * -grad[1], k * sign * grad[0]
+        t = k * sign * (dist + centre @ grad)
     return np.array([(c * fx - s * fy) / b["mass"], (s * fx + c * fy) / b["mass"], t / b["inertia"]])
 
 
@@ -73,13 +112,13 @@ def initial_guess(b, goal, rounds=2, **kw):
     d, dth = np.asarray(goal[:2], float), float(goal[2])
     dist = np.hypot(*d)
     direction = d / dist if dist > 0 else np.array([1.0, 0.0])
-    alpha = b["mu"] * b["g"] * (b["node_mass"] @ np.hypot(*b["nodes"].T)) / b["inertia"]
+    alpha = b["mu"] * b["g"] * b["spin_moment"] / b["inertia"]
     v = np.sqrt(2 * b["mu"] * b["g"] * dist) * direction
     w = np.sign(dth) * np.sqrt(2 * alpha * abs(dth))
 
     def ratio(want, got):
         ok = abs(got) > 0 and np.sign(got) == np.sign(want) and abs(want) > 0
-        return np.sqrt(np.clip(want / got if ok else 1.0, 0.25, 4.0))
+        return np.sqrt(want / got if ok else 1.0)
 
     for _ in range(rounds):
         reached, _, _ = simulate(b, np.array([v[0], v[1], w]), **kw)
@@ -99,7 +138,7 @@ class _Landed(Exception):
     pass
 
 
-def plan_scipy(body_np, goal, tol=1e-6, method="RK45", rtol=1e-9, atol=1e-9, stop_speed=1e-4):
+def plan_scipy(body_np, goal, tol=1e-6, method="RK45", rtol=1e-8, atol=1e-8, stop_speed=1e-4):
     """Initial velocity that slides the body from the origin to rest at `goal`.
 
     **Returns:** (velocity, converged, nfev), nfev counting initial-value problems (ODE

@@ -15,7 +15,6 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ._friction import friction
-from ._friction._common import safe_sqrt
 from ._status import SimulationStatus
 
 STOP_SPEED = 1e-4
@@ -43,8 +42,10 @@ def _stop_condition(t, y, args, **kwargs):
 def speed(body, state) -> Float[Array, ""]:
     """sqrt(Xd^2 + Yd^2 + (w L)^2): the spin counted as the speed of the radius of gyration."""
     l2 = body.inertia / body.mass
-    # safe_sqrt: 0 with finite derivatives at rest (a start at zero velocity), not inf.
-    return safe_sqrt(state[3] ** 2 + state[4] ** 2 + l2 * state[5] ** 2)
+    s2 = state[3] ** 2 + state[4] ** 2 + l2 * state[5] ** 2
+    # 0 with finite derivatives at rest (a start at zero velocity), not inf; NaN stays NaN.
+    pos = s2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), s2)
 
 
 def time_bound(body, velocity) -> Float[Array, ""]:

@@ -26,6 +26,8 @@ from ._planner import ROUNDS, FORMULATIONS, closed_form, model_jacobian, outcome
 from ._residuals import to_start_frame, velocity_to_world
 from ._solvers import Broyden, ShootingState, given_jacobian
 
+TRACES = {"lanes": 0}  # traces of `cycle` (one per compilation), read by the tests
+
 START, ITERATE, DONE = ROUNDS, ROUNDS + 1, ROUNDS + 2
 
 
@@ -170,6 +172,7 @@ def finish(lane: Lane, config):
 def cycle(body, lanes, new, refill, config, calls: int):
     """Report every lane's Plan, refill the lanes marked `refill` with `new` goals, and
     advance every lane by `calls` simulations. Returns (plans, lanes, steps (calls, L))."""
+    TRACES["lanes"] += 1
     plans = jax.vmap(lambda ln: finish(ln, config))(lanes)
     goal, start, warm_v, warm_jac, use_warm, rows = new
     made = jax.vmap(lambda g, s, v, j, u, r: fresh(body, g, s, v, j, u, r, config))(

@@ -1,8 +1,9 @@
-"""plan_batch: the same answers as `plan` goal by goal, row isolation, one compile per chunk size.
+"""plan_batch: the same answers as `plan` goal by goal, row isolation, one compile per chunk size,
+threads, warm starts.
 
-Compilation dominates the runtime, so the file compiles the batched planner three times:
-once for the triangle (shared by most tests), once for a batch of bodies, and once in the
-worker processes. `plan` for single goals shares its compilation with test_planner.py.
+Compilation dominates the runtime: the continuous-batching lanes compile once for the
+triangle (shared by most tests, every chunk size 4 or 2 sharing one program per size), the
+chunked path once for a batch of bodies and once in the worker processes.
 """
 
 import jax
@@ -10,11 +11,11 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _batch
+from slidejax import _batch, _lanes, _pool, _warm
 
 NAN = np.nan
-# Row 3 has a NaN goal and row 5 an infinite start; chunk_size 4 splits the 7 rows into
-# [0, 4) and [4, 7) plus one padding row, so both bad rows share a chunk with good ones.
+# Row 3 has a NaN goal and row 5 an infinite start; they are never planned, and the good
+# rows around them go through the same lanes.
 GOALS = np.array(
     [
         [1.5, 2.0, 1.0],
@@ -34,12 +35,21 @@ FLOATS = ["velocity", "stop_time", "residual", "final_pose", "history", "iterate
 INTS = ["converged", "iterations", "ode_solves", "status"]
 
 
+SETTINGS = _batch.BATCH_SETTINGS  # plan_batch's default ODE settings
+METHOD = _batch.BATCH_METHOD
+
+
+def single(body, goal, start=(0.0, 0.0, 0.0), **kw):
+    """`plan` with plan_batch's defaults."""
+    return sj.plan(body, goal, start, METHOD, settings=SETTINGS, **kw)
+
+
 @pytest.fixture(scope="module")
 def batch(triangle):
     calls = []
-    traces = _batch._TRACES["chunk"]
-    out = sj.plan_batch(triangle, GOALS, STARTS, chunk_size=4, on_chunk=lambda s, p: calls.append((s, p)))
-    return out, calls, _batch._TRACES["chunk"] - traces
+    traces = _lanes.TRACES["lanes"]
+    out = sj.plan_batch(triangle, GOALS, STARTS, chunk_size=2, threads=1, on_chunk=lambda s, p: calls.append((s, p)))
+    return out, calls, _lanes.TRACES["lanes"] - traces
 
 
 def row(plan, i):
@@ -57,10 +67,10 @@ def assert_same_plan(a, b, atol=1e-10):
 
 @pytest.mark.parametrize("i", [0, 2, 4, 6])
 def test_rows_equal_single_plans(triangle, batch, i):
-    """Rows 2 and 4 sit next to the bad rows 3 and 5 in their chunks: no spill-over."""
-    single = sj.plan(triangle, GOALS[i], STARTS[i])
-    assert bool(single.converged)
-    assert_same_plan(row(batch[0], i), single)
+    """Rows 2 and 4 sit next to the bad rows 3 and 5: no spill-over."""
+    one = single(triangle, GOALS[i], STARTS[i])
+    assert bool(one.converged)
+    assert_same_plan(row(batch[0], i), one)
 
 
 def test_nonfinite_rows_are_marked(batch):
@@ -79,16 +89,16 @@ def test_nonfinite_rows_are_marked(batch):
 def test_chunks_in_order_and_one_compile_for_any_n(triangle, batch):
     out, calls, traces = batch
     assert traces == 1
-    assert [s for s, _ in calls] == [0, 4]
-    assert [np.shape(p.velocity) for _, p in calls] == [(4, 3), (3, 3)]
+    assert [s for s, _ in calls] == [0, 2, 4, 6]
+    assert [np.shape(p.velocity) for _, p in calls] == [(2, 3), (2, 3), (2, 3), (1, 3)]
     for name in FLOATS + INTS:
         assert np.shape(getattr(out, name))[0] == 7
         whole = np.concatenate([np.asarray(getattr(p, name)) for _, p in calls])
         np.testing.assert_array_equal(whole, np.asarray(getattr(out, name)))
-    before = _batch._TRACES["chunk"]
-    again = sj.plan_batch(triangle, GOALS[[6, 1]], chunk_size=4)  # another N, padded to 4
-    assert _batch._TRACES["chunk"] == before
-    assert_same_plan(again, row(out, [6, 1]), atol=1e-12)
+    before = _lanes.TRACES["lanes"]
+    again = sj.plan_batch(triangle, GOALS[[6, 1, 0]], chunk_size=2)  # another N, 2 lanes again
+    assert _lanes.TRACES["lanes"] == before
+    assert_same_plan(again, row(out, [6, 1, 0]), atol=1e-12)
 
 
 def test_all_rows_nonfinite_needs_no_solve(triangle):
@@ -108,6 +118,7 @@ def test_all_rows_nonfinite_needs_no_solve(triangle):
         (dict(goals=np.zeros((4, 3)), starts=np.zeros((3, 3))), r"\(4, 3\), like goals"),
         (dict(goals=np.zeros((4, 3)), chunk_size=0), "chunk_size"),
         (dict(goals=np.zeros((4, 3)), workers=0), "workers"),
+        (dict(goals=np.zeros((4, 3)), threads=0), "threads"),
         (dict(goals=np.zeros((4, 3)), workers=2, devices=jax.devices()), "not both"),
         (dict(goals=np.zeros((4, 3)), devices=["gpu0"]), "jax devices"),
         (dict(goals=np.zeros((4, 3)), method="secant"), "method"),
@@ -146,12 +157,76 @@ def test_batch_of_bodies_mu_vector_on_a_mesh(triangle):
     want = np.sqrt(2 * MUS[:3] * float(triangle.g) * 1.0)
     np.testing.assert_allclose(v[:3, 0], want, rtol=1e-6)
     np.testing.assert_allclose(v[:3, 1:], 0.0, atol=1e-9)
-    single = sj.plan(triangle.replace(mu=MUS[3]), MU_GOALS[3])
-    assert_same_plan(row(out, 3), single)
+    assert_same_plan(row(out, 3), single(triangle.replace(mu=MUS[3]), MU_GOALS[3]))
 
 
 def test_two_workers_match_one(triangle, batch, monkeypatch):
     """The helper process plans every chunk here (this process would otherwise race it)."""
-    monkeypatch.setattr(_batch, "_PLAN_HERE", False)
+    monkeypatch.setattr(_pool, "_PLAN_HERE", False)
     out = sj.plan_batch(triangle, GOALS[[0, 1, 2]], STARTS[[0, 1, 2]], chunk_size=2, workers=2)
     assert_same_plan(out, row(batch[0], [0, 1, 2]))
+
+
+def test_threads_give_the_answers_of_one_thread(triangle, batch):
+    """Two threads, two lanes each: every row as the single-threaded batch planned it."""
+    out = sj.plan_batch(triangle, GOALS, STARTS, chunk_size=2, threads=2)
+    assert_same_plan(out, batch[0], atol=1e-12)
+
+
+def test_lane_utilisation_is_counted(triangle):
+    stats = {}
+    sj.plan_batch(triangle, GOALS[[0, 1, 2]], chunk_size=2, threads=1, stats=stats)
+    assert 0 < stats["useful_steps"] <= stats["executed_steps"]
+
+
+def test_predict_is_a_newton_step_from_the_neighbour():
+    jac = np.array([[[2.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 1.0]]])
+    v, j = _warm.predict(np.array([[1.2, 0.4, 0.1]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac)
+    np.testing.assert_allclose(v, [[1.1, 1.1, 1.1]], rtol=1e-14)
+    assert j is jac
+    # a step longer than the neighbour's velocity is no linear prediction: keep the velocity
+    v, _ = _warm.predict(np.array([[9.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac)
+    np.testing.assert_array_equal(v, [[1.0, 1.0, 1.0]])
+
+
+WARM_GOALS = np.array(
+    [[0.5 + 0.1 * k, 0.3 - 0.05 * k, 0.4 + 0.05 * k] for k in range(12)]
+)
+
+
+@pytest.fixture(scope="module")
+def warm_batch(triangle):
+    """12 goals on two lanes: the first wave (2 goals) from the guess, the rest warm."""
+    out = sj.plan_batch(triangle, WARM_GOALS, chunk_size=2, threads=1)
+    first = max(int(np.ceil(_batch.FIRST_WAVE * 12)), 2)
+    waves = _warm.waves(np.arange(12), first, _batch.GROWTH)
+    assert len(waves) >= 2
+    return out, waves
+
+
+def test_anchor_jacobians_are_exact(triangle, warm_batch):
+    """The first wave's Jacobians, which warm-start the rest, against central differences."""
+    out, waves = warm_batch
+    for i in waves[0]:
+        v = np.asarray(out.velocity)[i]
+        pose = jax.jit(lambda u: sj.simulate(triangle, u, settings=sj.SolverSettings(rtol=1e-12, atol=1e-12)).final_pose)
+        h = 1e-5
+        fd = np.stack([(np.asarray(pose(v + h * e)) - np.asarray(pose(v - h * e))) / (2 * h) for e in np.eye(3)], 1)
+        np.testing.assert_allclose(np.asarray(out.jacobian)[i], fd, rtol=2e-5, atol=2e-5)
+
+
+def test_warm_rows_are_plans_from_the_neighbours_prediction(triangle, warm_batch):
+    """Each warm row equals `plan` from v_n + J_n^-1 (g - g_n) with J_n as initial Jacobian,
+    the neighbour and the prediction recomputed here in numpy."""
+    out, waves = warm_batch
+    v_all, j_all = np.asarray(out.velocity), np.asarray(out.jacobian)
+    assert np.all(np.asarray(out.converged))
+    solved = list(waves[0])
+    for i in waves[1][:3]:
+        w = np.array([1.0, 1.0, _batch.ANGLE_LENGTH])
+        n = solved[int(np.argmin([np.sum(((WARM_GOALS[i] - WARM_GOALS[a]) * w) ** 2) for a in solved]))]
+        guess = v_all[n] + np.linalg.solve(j_all[n], WARM_GOALS[i] - WARM_GOALS[n])
+        one = single(triangle, WARM_GOALS[i], guess=guess, guess_jacobian=j_all[n])
+        assert bool(one.converged)
+        assert int(np.asarray(out.ode_solves)[i]) == int(one.ode_solves)
+        np.testing.assert_allclose(v_all[i], np.asarray(one.velocity), rtol=0, atol=1e-10)

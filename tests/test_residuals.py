@@ -45,10 +45,10 @@ def tpbv(triangle):
     def evaluate(tfs, goal):
         args = (triangle, goal, TOL)
         s = jnp.concatenate([jnp.broadcast_to(jnp.asarray(V), (K, 3)), tfs[:, None]], axis=1)
-        rs, ok = jax.vmap(lambda y: by_speed(y, args))(s)
+        rs, shot = jax.vmap(lambda y: by_speed(y, args))(s)
         rx, _ = jax.vmap(lambda y: by_xd(y, args))(s)
         jac = jax.vmap(jax.jacfwd(lambda y: by_speed(y, args)[0]))(s)
-        return rs, rx, jac, ok
+        return rs, rx, jac, shot.ok
 
     return lambda tfs, goal=GOAL: jax.tree.map(
         np.asarray, evaluate(jnp.asarray(tfs, float), jnp.asarray(goal))
@@ -137,11 +137,13 @@ def test_eq_18_has_a_spurious_root_where_xd_changes_sign_and_the_speed_form_does
 
 def test_event_residual_is_the_scaled_pose_error_and_flags_failed_simulations(triangle, stop):
     fn = jax.jit(lambda s: sj.EventResidual()(s, (triangle, jnp.asarray(GOAL), TOL)))
-    r, ok = fn(jnp.asarray(V))
-    assert bool(ok)
+    r, shot = fn(jnp.asarray(V))
+    assert bool(shot.ok)
+    np.testing.assert_allclose(np.asarray(shot.pose), stop[1], atol=1e-12)
+    assert abs(float(shot.stop_time) - stop[0]) < 1e-12 and int(shot.steps) > 0
     np.testing.assert_allclose(np.asarray(r) * TOL.pose_scale(), stop[1] - GOAL, atol=1e-12)
-    _, ok = fn(jnp.array([np.nan, 1.0, 0.0]))
-    assert not bool(ok)
+    _, shot = fn(jnp.array([np.nan, 1.0, 0.0]))
+    assert not bool(shot.ok)
 
 
 def test_unknown_terminal_condition_raises():
