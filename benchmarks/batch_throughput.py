@@ -8,8 +8,8 @@ g 9.8, the default friction rule). Goals: distance 0.3-3 m in any direction, rot
   rtol 1e-7, warm-started waves, continuous batching, threads = the CPU cores;
 - `default, 1 thread`: the same on one thread (the two-core speed-up);
 - `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults.
-The one-thread and Newton rows run at the largest N for the first body, up to N = 1000 for
-the others (time on a shared machine).
+The one-thread and Newton rows run up to N = --others-max (default 10000; the committed
+run used 1000: time on a shared machine).
 For each: plans/s, mean initial-value problems (IVPs) per plan as `Plan.ode_solves`
 counts them, iterations, lane utilisation (useful / executed ODE steps), converged share,
 the largest landing error of the plans' own checks, and for 100 random converged plans the
@@ -89,7 +89,10 @@ def independent_check(body_np, out, goals, k=100, seed=1):
     conv = np.flatnonzero(np.asarray(out.converged))
     pick = np.random.default_rng(seed).choice(conv, size=min(k, conv.size), replace=False)
     v = np.asarray(out.velocity)
-    err = [np.max(np.abs(simulate(body_np, v[i], rtol=1e-11, atol=1e-11, method="DOP853")[0] - goals[i])) for i in pick]
+    err = [
+        np.max(np.abs(simulate(body_np, v[i], rtol=1e-11, atol=1e-11, method="DOP853")[0] - goals[i]))
+        for i in pick
+    ]
     return float(np.max(err)), int(len(pick))
 
 
@@ -106,10 +109,18 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     for n in sizes:
         out, row = run(body, goals[:n], "default")
         rows.append(dict(body=name, **row))
-        log(f"  default N={n}: {row['plans_per_s']:.0f} plans/s, {row['ivps']:.2f} IVPs, util {row['utilisation']:.2f}")
+        log(
+            f"  default N={n}: {row['plans_per_s']:.0f} plans/s, {row['ivps']:.2f} IVPs, "
+            f"util {row['utilisation']:.2f}"
+        )
         if n == max(sizes):
-            extra["independent_max_error"], extra["independent_k"] = independent_check(body_to_numpy(body), out, goals)
-            log(f"  independent re-simulation of {extra['independent_k']}: max error {extra['independent_max_error']:.2e}")
+            extra["independent_max_error"], extra["independent_k"] = independent_check(
+                body_to_numpy(body), out, goals
+            )
+            log(
+                f"  independent re-simulation of {extra['independent_k']}: "
+                f"max error {extra['independent_max_error']:.2e}"
+            )
     others = [s for s in sizes if 1000 <= s <= others_max]
     for n in others:
         _, row = run(body, goals[:n], "default, 1 thread", threads=1)
@@ -119,7 +130,10 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     for n in others:
         _, row = run(body, goals[:n], "newton", method="newton")
         rows.append(dict(body=name, **row))
-        log(f"  newton N={n}: {row['plans_per_s']:.0f} plans/s, {row['ivps']:.2f} IVPs, {row['iterations']:.2f} it")
+        log(
+            f"  newton N={n}: {row['plans_per_s']:.0f} plans/s, {row['ivps']:.2f} IVPs, "
+            f"{row['iterations']:.2f} it"
+        )
     bnp = body_to_numpy(body)
     t, c = time.perf_counter(), cpu_seconds()
     res = [plan_scipy(bnp, g) for g in goals[:n_scipy]]
@@ -141,7 +155,8 @@ def markdown(result):
         "",
         f"{result['machine']}; load average {result['load_before']:.1f} before, {result['load_after']:.1f} "
         "after (the 2 CPUs are shared with other jobs: wall-clock plans/s are pessimistic, plans per "
-        "CPU-second the steadier figure). x SciPy: plans/s over the SciPy baseline's plans/s (one core) of the same run.",
+        "CPU-second the steadier figure). x SciPy: plans/s over the SciPy baseline's plans/s (one core) "
+        "of the same run.",
         "",
         "| body | setup | N | threads | plans/s | plans/CPU-s | IVPs/plan | iterations | guess IVPs "
         "| utilisation | converged | max own residual | x SciPy | load |",
@@ -155,7 +170,11 @@ def markdown(result):
             f"{100 * r['utilisation']:.0f} % | {100 * r['converged']:.2f} % | {r['max_residual']:.1e} | "
             f"{r['plans_per_s'] / sp:.0f}x | {r['load']:.1f} |"
         )
-    lines += ["", "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs | SciPy converged |"]
+    lines += [
+        "",
+        "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
+        "| SciPy converged |",
+    ]
     lines += ["|---|---|---:|---:|---:|---:|---:|"]
     for name, ex in result["bodies"].items():
         sp = ex["scipy"]
@@ -196,6 +215,9 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000])
     parser.add_argument("--bodies", nargs="+", default=["triangle", "pentagon"])
     parser.add_argument("--scipy-goals", type=int, default=20)
+    parser.add_argument(
+        "--others-max", type=int, default=10000, help="largest N of the 1-thread and Newton rows"
+    )
     args = parser.parse_args(argv)
     start = time.perf_counter()
     device = jax.devices()[0]
@@ -211,8 +233,8 @@ def main(argv=None):
         bodies={},
     )
     for k, name in enumerate(args.bodies):
-        # the one-thread and Newton rows at the largest N for the first body, up to 1000 for the others
-        others_max = max(args.sizes) if k == 0 else 1000
+        # the one-thread and Newton rows up to N = --others-max (time on a shared machine)
+        others_max = args.others_max
         rows, extra = bench_body(name, sorted(args.sizes), args.scipy_goals, log, others_max)
         result["rows"] += rows
         result["bodies"][name] = extra

@@ -29,8 +29,12 @@ def body_to_numpy(body) -> dict:
     near-translation branch, the order-3 Gauss cloud of the same polygon."""
     import slidejax as sj
 
-    twin = sj.Body.polygon(np.asarray(body.outlines[0]), 1.0, 0.5, 9.8, friction=sj.EdgeIntegrals(fallback_order=3))
-    out = {k: np.asarray(getattr(body, k), dtype=np.float64) for k in ("mass", "inertia", "radius", "mu", "g")}
+    twin = sj.Body.polygon(
+        np.asarray(body.outlines[0]), 1.0, 0.5, 9.8, friction=sj.EdgeIntegrals(fallback_order=3)
+    )
+    out = {
+        k: np.asarray(getattr(body, k), dtype=np.float64) for k in ("mass", "inertia", "radius", "mu", "g")
+    }
     # the twin has density 1: rescale its node masses and edge densities to this body's mass
     ratio = out["mass"] / float(twin.mass)
     out["nodes"] = np.asarray(twin.nodes)  # body frame: the same polygon, the same COM

@@ -27,11 +27,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
+from jax.sharding import AxisType, Mesh
 
 from ._body import Body
-from ._dynamics import SolverSettings
 from ._chunk import TRACES as _TRACES  # noqa: F401 (tests count compilations with it)
+from ._dynamics import SolverSettings
 from ._engine import new_run, run_waves
 from ._planner import FORMULATIONS, Plan, _resolve_method
 from ._pool import default_threads
@@ -132,8 +132,6 @@ def _mesh(devices, workers):
         )
     # jax 0.10: diffrax's while-loops need the Auto axis type under a Mesh.
     return Mesh(np.array(devices), ("goals",), axis_types=(AxisType.Auto,))
-
-
 
 
 # Defaults of plan_batch, chosen by measurement (benchmarks/batch_throughput.py, see README):
@@ -243,7 +241,9 @@ def plan_batch(
     k, n_unknowns = int(max_iterations) + 1, FORMULATIONS[formulation].n_unknowns
     run = new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
     try:
-        out = run_waves((host_body, batched, config), mesh, goals, starts, good, chunk, threads, int(workers), waves, run)
+        out = run_waves(
+            (host_body, batched, config), mesh, goals, starts, good, chunk, threads, int(workers), waves, run
+        )
     finally:
         if bar is not None:
             bar.close()

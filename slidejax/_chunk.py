@@ -28,7 +28,9 @@ def _plan_chunk(body, goals, starts, warm, method, formulation, tol, max_iterati
     TRACES["chunk"] += 1
 
     def one(b, goal, start, v, jac):
-        return _plan(b, goal, start, None, method, formulation, tol, max_iterations, settings, (v, jac, warm[2]))
+        return _plan(
+            b, goal, start, None, method, formulation, tol, max_iterations, settings, (v, jac, warm[2])
+        )
 
     body_axis = eqx.if_array(0) if body_batched else None
     return eqx.filter_vmap(one, in_axes=(body_axis, 0, 0, 0, 0))(body, goals, starts, warm[0], warm[1])

@@ -16,12 +16,14 @@ import numpy as np
 
 from . import _lanes, _warm
 from ._chunk import blank, solve_chunk
-from ._planner import ROUNDS
+from ._guess import ROUNDS
 from ._pool import in_threads, in_workers
 from ._solvers import FDNewton, Newton
 from ._status import PlanStatus
 
-LANE_CALLS = 1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
+LANE_CALLS = (
+    1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
+)
 
 
 class _Run:
@@ -118,7 +120,8 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
     """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave).
 
     The event formulation on one process runs through continuous batching (`_lanes.py`);
-    the boundary-value formulation, worker processes and device meshes through chunks.
+    the boundary-value formulation, worker processes, device meshes, batches of bodies and
+    Broyden with a finite-difference or exact start through chunks.
     """
     host_body, batched, config = payload
     valid = np.flatnonzero(good)
@@ -128,7 +131,11 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
         return run.out
     goals_local = _warm.start_frame(goals, starts)
     schedule = [valid] if plan_waves is None else _warm.waves(valid, plan_waves[0], plan_waves[1])
-    lanes = config[1] == "event" and workers <= 1 and mesh is None and not batched
+    # Lanes serve the solvers whose start is one plain evaluation (Newton's lazy start,
+    # Broyden from a given Jacobian); Broyden's finite-difference or exact start uses chunks.
+    lanes = (
+        config[1] == "event" and workers <= 1 and mesh is None and not batched and _lanes.serves(config[0])
+    )
     lock = threading.Lock()
 
     def done(rows, fields):
@@ -152,7 +159,9 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
             if workers > 1 and len(tasks) > 1:
                 results = in_workers(payload, tasks, workers)
             else:
-                results = in_threads(lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads)
+                results = in_threads(
+                    lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads
+                )
             for src, piece in zip(spans, results):
                 run.count(piece, src.size, warm is not None)
                 run.store(src, piece, np.ones(src.size, bool))

@@ -22,7 +22,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._planner import ROUNDS, FORMULATIONS, closed_form, model_jacobian, outcome, rescale
+from ._guess import ROUNDS, closed_form, model_jacobian, rescale
+from ._planner import FORMULATIONS, outcome
 from ._residuals import to_start_frame, velocity_to_world
 from ._solvers import Broyden, ShootingState, given_jacobian
 
@@ -47,6 +48,11 @@ class Lane(eqx.Module):
     state: ShootingState
     num_steps: Int[Array, ""]
     running: Bool[Array, ""]  # optimistix's loop condition: not terminated, result successful
+
+
+def serves(method) -> bool:
+    """Whether lanes can run `method`: a start that is one plain evaluation."""
+    return bool(method._lazy_start) or _given(method)
 
 
 def _given(method):
@@ -117,7 +123,9 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
         warm = lane.guess_solves == 0  # a warm lane has no secant pairs
         options["secant"] = (
             jnp.where(warm, point, lane.tried),
-            jnp.where(warm, f, (jnp.where(jnp.isfinite(lane.reached), lane.reached, 0.0) - lane.goal_local) / scale),
+            jnp.where(
+                warm, f, (jnp.where(jnp.isfinite(lane.reached), lane.reached, 0.0) - lane.goal_local) / scale
+            ),
         )
         started = method.started(point, f, aux, given_jacobian(options, point, f), solves, max_iterations + 1)
     else:
@@ -139,7 +147,9 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
     limit = max_iterations + int(method._lazy_start)
     running = ~term & ok_result & (num_steps < limit)
     solver_phase = starting | iterating
-    new_phase = jnp.where(in_rounds, after_rounds, jnp.where(solver_phase & ~running, DONE, jnp.where(starting, ITERATE, phase)))
+    new_phase = jnp.where(
+        in_rounds, after_rounds, jnp.where(solver_phase & ~running, DONE, jnp.where(starting, ITERATE, phase))
+    )
     lane = Lane(
         row=lane.row,
         phase=new_phase.astype(jnp.int32),
@@ -150,7 +160,9 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
         jac0=jnp.where(last_round, model, lane.jac0),
         tried=jnp.where(in_rounds, tried, lane.tried),
         reached=jnp.where(in_rounds, reached, lane.reached),
-        guess_steps=jnp.where(in_rounds, lane.guess_steps.at[k].set(aux.steps.astype(jnp.int32)), lane.guess_steps),
+        guess_steps=jnp.where(
+            in_rounds, lane.guess_steps.at[k].set(aux.steps.astype(jnp.int32)), lane.guess_steps
+        ),
         guess_solves=lane.guess_solves + in_rounds.astype(jnp.int32),
         y=jnp.where(in_rounds & ~last_round, lane.y, y),
         state=state,

@@ -22,7 +22,9 @@ def start_frame(goals, starts):
     with np.errstate(invalid="ignore"):  # non-finite rows are never planned
         c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
         d = goals[:, :2] - starts[:, :2]
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], goals[:, 2] - starts[:, 2]], axis=1)
+        return np.stack(
+            [c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], goals[:, 2] - starts[:, 2]], axis=1
+        )
 
 
 def velocity_start_frame(velocity, starts):

@@ -48,7 +48,9 @@ def single(body, goal, start=(0.0, 0.0, 0.0), **kw):
 def batch(triangle):
     calls = []
     traces = _lanes.TRACES["lanes"]
-    out = sj.plan_batch(triangle, GOALS, STARTS, chunk_size=2, threads=1, on_chunk=lambda s, p: calls.append((s, p)))
+    out = sj.plan_batch(
+        triangle, GOALS, STARTS, chunk_size=2, threads=1, on_chunk=lambda s, p: calls.append((s, p))
+    )
     return out, calls, _lanes.TRACES["lanes"] - traces
 
 
@@ -181,17 +183,19 @@ def test_lane_utilisation_is_counted(triangle):
 
 def test_predict_is_a_newton_step_from_the_neighbour():
     jac = np.array([[[2.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 1.0]]])
-    v, j = _warm.predict(np.array([[1.2, 0.4, 0.1]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac)
+    v, j = _warm.predict(
+        np.array([[1.2, 0.4, 0.1]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac
+    )
     np.testing.assert_allclose(v, [[1.1, 1.1, 1.1]], rtol=1e-14)
     assert j is jac
     # a step longer than the neighbour's velocity is no linear prediction: keep the velocity
-    v, _ = _warm.predict(np.array([[9.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac)
+    v, _ = _warm.predict(
+        np.array([[9.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), jac
+    )
     np.testing.assert_array_equal(v, [[1.0, 1.0, 1.0]])
 
 
-WARM_GOALS = np.array(
-    [[0.5 + 0.1 * k, 0.3 - 0.05 * k, 0.4 + 0.05 * k] for k in range(12)]
-)
+WARM_GOALS = np.array([[0.5 + 0.1 * k, 0.3 - 0.05 * k, 0.4 + 0.05 * k] for k in range(12)])
 
 
 @pytest.fixture(scope="module")
@@ -209,9 +213,13 @@ def test_anchor_jacobians_are_exact(triangle, warm_batch):
     out, waves = warm_batch
     for i in waves[0]:
         v = np.asarray(out.velocity)[i]
-        pose = jax.jit(lambda u: sj.simulate(triangle, u, settings=sj.SolverSettings(rtol=1e-12, atol=1e-12)).final_pose)
+        pose = jax.jit(
+            lambda u: sj.simulate(triangle, u, settings=sj.SolverSettings(rtol=1e-12, atol=1e-12)).final_pose
+        )
         h = 1e-5
-        fd = np.stack([(np.asarray(pose(v + h * e)) - np.asarray(pose(v - h * e))) / (2 * h) for e in np.eye(3)], 1)
+        fd = np.stack(
+            [(np.asarray(pose(v + h * e)) - np.asarray(pose(v - h * e))) / (2 * h) for e in np.eye(3)], 1
+        )
         np.testing.assert_allclose(np.asarray(out.jacobian)[i], fd, rtol=2e-5, atol=2e-5)
 
 

@@ -436,3 +436,24 @@ def test_gradients_pure_translation_closed_form(triangle_jacobians):
         np.testing.assert_allclose(jac[3, :2], v / (speed * a), rtol=1e-7)
         np.testing.assert_allclose(jac[3, 3], -t / mu, rtol=1e-7)
         np.testing.assert_allclose(jac[2, [0, 1, 3]], 0.0, atol=1e-12)  # no rotation is started
+
+
+@pytest.mark.parametrize("v", [(0.0, 0.0, 0.0), (0.5 * STOP, 0.0, 0.0), (0.0, 0.3 * STOP, 0.2 * STOP)])
+def test_start_at_or_below_the_stop_speed_stops_at_t0(triangle, v):
+    """The event looks for the speed falling through the threshold; from below it never
+    would (NOT_STOPPED before the fix): a start at rest is a stop at t = 0 where it is."""
+    start = (0.4, -0.2, 0.7)
+    traj = sj.simulate(triangle, v, start)
+    assert int(traj.status) == sj.SimulationStatus.STOPPED
+    assert float(traj.stop_time) == 0.0 and int(traj.steps) == 0
+    np.testing.assert_array_equal(np.asarray(traj.final_pose), start)
+
+
+def test_zero_velocity_has_finite_derivatives(triangle):
+    """At rest the pose does not move to first order: both modes give 0, not NaN."""
+    fwd = jax.jacfwd(lambda v: sj.simulate(triangle, v, adjoint=diffrax.ForwardMode()).final_pose)(
+        jnp.zeros(3)
+    )
+    rev = jax.grad(lambda v: jnp.sum(sj.simulate(triangle, v).final_pose))(jnp.zeros(3))
+    np.testing.assert_array_equal(np.asarray(fwd), 0.0)
+    np.testing.assert_array_equal(np.asarray(rev), 0.0)

@@ -212,3 +212,32 @@ def test_invalid_start_guess_and_options_raise(triangle):
 def test_unknown_method_or_formulation_raises(triangle, kwargs, what):
     with pytest.raises(ValueError, match=what):
         sj.plan(triangle, (1.0, 0.0, 0.0), **kwargs)
+
+
+@pytest.mark.parametrize("method", ["newton", "broyden_model"])
+def test_goal_at_the_start_plans_zero_velocity_in_zero_iterations(triangle, method):
+    start = (0.3, -0.4, 1.1)
+    p = sj.plan(triangle, start, start, method)
+    assert int(p.status) == sj.PlanStatus.CONVERGED and int(p.iterations) == 0
+    np.testing.assert_array_equal(np.asarray(p.velocity), 0.0)
+    np.testing.assert_array_equal(np.asarray(p.final_pose), start)
+
+
+def test_model_jacobian_is_the_derivative_of_the_decoupled_closed_forms(triangle):
+    """Pure slide: the pose v |v| / (2 mu g); pure spin: w |w| / (2 alpha) (alpha as in the
+    guess), differentiated here by autodiff of those closed forms."""
+    from slidejax._guess import _spin_deceleration, model_jacobian
+
+    mg = float(triangle.mu * triangle.g)
+    slide = jax.jacfwd(lambda v: v * jnp.sqrt(jnp.sum(v**2)) / (2 * mg))(jnp.array([1.2, -0.7]))
+    np.testing.assert_allclose(
+        model_jacobian(triangle, jnp.array([1.2, -0.7, 0.0]))[:2, :2], slide, rtol=1e-14
+    )
+    alpha = float(_spin_deceleration(triangle))
+    spin = jax.grad(lambda w: w * jnp.abs(w) / (2 * alpha))(-3.0)
+    np.testing.assert_allclose(model_jacobian(triangle, jnp.array([0.0, 0.0, -3.0]))[2, 2], spin, rtol=1e-14)
+
+
+def test_guess_jacobian_needs_a_guess(triangle):
+    with pytest.raises(ValueError, match="guess_jacobian"):
+        sj.plan(triangle, (1.0, 0.0, 0.0), guess_jacobian=np.eye(3))

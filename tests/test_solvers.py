@@ -221,3 +221,21 @@ def test_plugs_into_optx_root_find_beside_optx_newton(answers):
     y, result, _ = answers["optx.Newton"]
     assert result == optx.RESULTS.successful
     np.testing.assert_allclose(y, answers["newton/event"][0], rtol=2e-6)
+
+
+def test_given_jacobian_takes_the_secant_pairs_and_is_required():
+    """The planner's start for Broyden: J0, then each consecutive pair's secant condition,
+    the last (to s itself) held exactly."""
+    from slidejax._solvers import given_jacobian, secant_update
+
+    j0 = jnp.eye(2)
+    points, values = jnp.array([[0.0, 0.0], [1.0, 0.5]]), jnp.array([[0.0, 0.0], [2.0, 1.0]])
+    s, f = jnp.array([1.5, 0.2]), jnp.array([2.2, 0.1])
+    jac = given_jacobian({"jacobian": j0, "secant": (points, values)}, s, f)
+    np.testing.assert_allclose(jac @ (s - points[1]), f - values[1], rtol=1e-14)
+    np.testing.assert_array_equal(secant_update(jac, jnp.zeros(2), jnp.ones(2)), jac)
+    fn = _with_ok(quadratic)
+    with pytest.raises(ValueError, match="jacobian"):
+        sj.Broyden(initial_jacobian="given").init(
+            fn, jnp.array([1.2, 2.1]), None, {}, None, None, frozenset()
+        )
