@@ -210,6 +210,24 @@ def plot(result, path):
     fig.savefig(path, dpi=110)
 
 
+def merge(tags):
+    """One result from runs of single bodies (started side by side on a shared machine)."""
+    parts = [json.loads((OUT / f"batch_throughput{t}.json").read_text()) for t in tags]
+    result = dict(parts[0], rows=[], bodies={}, total_s=max(p["total_s"] for p in parts))
+    result["load_before"] = max(p["load_before"] for p in parts)
+    result["load_after"] = max(p["load_after"] for p in parts)
+    for p in parts:
+        result["rows"] += p["rows"]
+        result["bodies"].update(p["bodies"])
+    (OUT / "batch_throughput.json").write_text(json.dumps(result, indent=1))
+    text = markdown(result).replace(
+        "\n\n|", f"\n\nThe bodies ran as {len(parts)} processes side by side ({', '.join(tags)}).\n\n|", 1
+    )
+    (OUT / "batch_throughput.md").write_text(text)
+    plot(result, OUT / "batch_throughput.png")
+    print(text)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000])
@@ -219,6 +237,8 @@ def main(argv=None):
         "--others-max", type=int, default=10000, help="largest N of the 1-thread and Newton rows"
     )
     args = parser.parse_args(argv)
+    if args.merge:
+        return merge(args.merge)
     start = time.perf_counter()
     device = jax.devices()[0]
 
@@ -241,9 +261,10 @@ def main(argv=None):
     result["load_after"] = os.getloadavg()[0]
     result["total_s"] = time.perf_counter() - start
     OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "batch_throughput.json").write_text(json.dumps(result, indent=1))
-    (OUT / "batch_throughput.md").write_text(markdown(result))
-    plot(result, OUT / "batch_throughput.png")
+    stem = OUT / f"batch_throughput{args.tag}"
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    stem.with_suffix(".md").write_text(markdown(result))
+    plot(result, stem.with_suffix(".png"))
     print(markdown(result))
 
 
