@@ -233,6 +233,8 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000])
     parser.add_argument("--bodies", nargs="+", default=["triangle", "pentagon"])
     parser.add_argument("--scipy-goals", type=int, default=20)
+    parser.add_argument("--merge", nargs="+", metavar="TAG", help="combine tagged result files into one")
+    parser.add_argument("--tag", default="", help="suffix of the result files (batch_throughput<tag>.*)")
     parser.add_argument(
         "--others-max", type=int, default=10000, help="largest N of the 1-thread and Newton rows"
     )

@@ -225,10 +225,12 @@ def plan_batch(
     if batched:
         good &= _finite_rows(host_body, n)
     # Waves need one body (a neighbour's answer is for the same physics), the event form
-    # (its Jacobian is the pose's), and enough goals for the first wave to fill the cores.
-    first = max(int(np.ceil(FIRST_WAVE * n)), chunk * threads)
+    # (its Jacobian is the pose's) and enough goals; the first wave does not depend on the
+    # number of threads, so neither do the answers.
+    first = max(int(np.ceil(FIRST_WAVE * n)), 2 * chunk)
     waves = None
-    if warm_start and not batched and formulation == "event" and int(np.sum(good)) > 2 * first:
+    n_good = int(np.sum(good))
+    if warm_start and not batched and formulation == "event" and n_good > 2 * first and n_good >= 8 * chunk:
         waves = (first, GROWTH, ANGLE_LENGTH)
 
     bar = None

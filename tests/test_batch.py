@@ -195,15 +195,15 @@ def test_predict_is_a_newton_step_from_the_neighbour():
     np.testing.assert_array_equal(v, [[1.0, 1.0, 1.0]])
 
 
-WARM_GOALS = np.array([[0.5 + 0.1 * k, 0.3 - 0.05 * k, 0.4 + 0.05 * k] for k in range(12)])
+WARM_GOALS = np.array([[0.5 + 0.1 * k, 0.3 - 0.05 * k, 0.4 + 0.05 * k] for k in range(16)])
 
 
 @pytest.fixture(scope="module")
 def warm_batch(triangle):
-    """12 goals on two lanes: the first wave (2 goals) from the guess, the rest warm."""
+    """16 goals on two lanes: the first wave (4 goals) from the guess, the rest warm."""
     out = sj.plan_batch(triangle, WARM_GOALS, chunk_size=2, threads=1)
-    first = max(int(np.ceil(_batch.FIRST_WAVE * 12)), 2)
-    waves = _warm.waves(np.arange(12), first, _batch.GROWTH)
+    first = max(int(np.ceil(_batch.FIRST_WAVE * 16)), 4)
+    waves = _warm.waves(np.arange(16), first, _batch.GROWTH)
     assert len(waves) >= 2
     return out, waves
 

@@ -390,7 +390,14 @@ GRAD_POINTS = [
 
 
 @pytest.fixture(scope="module")
-def triangle_jacobians(triangle):
+def triangle_jacobians():
+    """On the paper's smoothed cloud (GaussQuadrature): exact area friction has a Jacobian
+    that is only continuous where the instantaneous centre crosses the boundary, and AD
+    through the discrete solve at rtol 1e-9 is then off by ~4e-5 (diffrax's step control
+    watches the state, not its tangents; see the centred rule's notes)."""
+    from conftest import TRIANGLE
+
+    triangle = sj.Body.polygon(TRIANGLE, RHO, MU, G, friction=sj.GaussQuadrature())
     out = []
     for x in GRAD_POINTS:
         xj = jnp.asarray(x)

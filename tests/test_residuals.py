@@ -23,6 +23,16 @@ from slidejax._residuals import (
 )
 
 TOL = Tolerance()
+@pytest.fixture(scope="module")
+def triangle():
+    """The paper's model, the smoothed body-fixed cloud (App. B): past the stop the boundary-
+    value form integrates a body at rest, which exact unsmoothed friction (the default
+    CentredRule, or EdgeIntegrals alike) does not hold cleanly still at 1e-4 m/s."""
+    from conftest import TRIANGLE
+
+    return sj.Body.polygon(TRIANGLE, 200.0, 0.5, 9.8, friction=sj.GaussQuadrature())
+
+
 # A throw of the paper's triangle whose Xd changes sign while it still slides and spins.
 V = np.array([0.1, 0.74, 2.6])
 GOAL = np.array([0.05, 0.1, 0.5])
