@@ -25,6 +25,9 @@ def _progress_bar(args, total, initial):
     return tqdm(total=total, initial=initial, unit="goal", desc="planning", file=sys.stderr, bar_format=fmt)
 
 
+PART = 1024  # goals per saved part file
+
+
 def cmd_batch(args):
     import slidejax as sj
 
@@ -32,8 +35,8 @@ def cmd_batch(args):
     from ._shards import SHARD_COLUMNS, parse_shard, shard_rows
     from ._writer import RESULT_COLUMNS, ResultWriter, fingerprint, read_results, result_rows
 
-    for name in ("chunk_size", "workers"):
-        if getattr(args, name) < 1:
+    for name in ("chunk_size", "workers", "threads"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     shard = None if args.shard is None else parse_shard(args.shard)
     body = load_body(args.body)
@@ -52,7 +55,10 @@ def cmd_batch(args):
     tag = None if shard is None else f"{shard[0]}/{shard[1]}"
     bar = _progress_bar(args, len(goals), writer.n_done)
     try:
-        for a, b in writer.missing():
+        # One plan_batch call per saved part: its warm-start waves stay inside the part, and a
+        # killed run loses at most one part of work.
+        parts = [(a, min(a + PART, stop)) for lo, stop in writer.missing() for a in range(lo, stop, PART)]
+        for a, b in parts:
 
             def save(start, chunk, offset=a):
                 n = len(np.asarray(chunk.velocity))
@@ -70,6 +76,7 @@ def cmd_batch(args):
                 args.formulation,
                 chunk_size=args.chunk_size,
                 workers=args.workers,
+                threads=args.threads,
                 max_iterations=args.max_iterations,
                 on_chunk=save,
             )

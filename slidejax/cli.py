@@ -24,7 +24,7 @@ from ._cli_single import InputError as InputError  # noqa: F401  (raised by the 
 from ._cli_single import cmd_examples, cmd_plan, cmd_reproduce, cmd_simulate
 
 DEFAULT_CACHE = Path("~/.cache/slidejax/jax")
-METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton")
+METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton", "broyden_model")
 FORMULATION_CHOICES = ("event", "tpbv")
 AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_aot`)
 
@@ -75,13 +75,14 @@ def configure_cache(command: str = "batch") -> str | None:
     return str(folder)
 
 
-def _add_solver_options(p):
+def _add_solver_options(p, method="newton"):
     p.add_argument(
         "--method",
         choices=METHOD_CHOICES,
-        default="newton",
-        help="root finder: exact-Jacobian Newton (default), Broyden (paper Alg. 2), "
-        "Broyden seeded with the exact Jacobian, finite-difference Newton (Alg. 1)",
+        default=method,
+        help=f"root finder (default {method}): exact-Jacobian Newton, Broyden (paper Alg. 2), "
+        "Broyden seeded with the exact Jacobian, finite-difference Newton (Alg. 1), Broyden from "
+        "the closed-form model Jacobian (no finite differences)",
     )
     p.add_argument(
         "--formulation",
@@ -165,10 +166,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--body", required=True, metavar="BODY", help=body_help)
     p.add_argument("--goals", type=Path, required=True, help="CSV (header X,Y,theta) or .npy (N, 3)")
     p.add_argument("--out", type=Path, required=True, help="output CSV, one row per goal in input order")
-    _add_solver_options(p)
-    p.add_argument(
-        "--chunk-size", type=int, default=256, metavar="N", help="goals per compiled call and saved part"
-    )
+    _add_solver_options(p, "broyden_model")  # plan_batch's default
+    p.add_argument("--chunk-size", type=int, default=64, metavar="N", help="lanes per thread (goals in flight)")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="planning threads (default: CPU cores)")
     p.add_argument("--workers", type=int, default=1, metavar="N", help="CPU processes planning side by side")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same command")
     p.add_argument(
