@@ -271,15 +271,17 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     stop = got["stop_time"]
     assert np.all(stop[marked] == -1.0)  # saved rows were kept, not recomputed
     assert np.all(stop[np.setdiff1d(np.arange(n), marked)] > 0)
+    # Kept rows are the saved bytes. Re-planned rows were warm-started from other neighbours
+    # than in the clean run (plan_batch's waves), so they agree with it within the landing
+    # tolerance, not bit for bit: both land within 1e-6, and |dv| <= |J^-1| 1e-6 << 1e-4.
+    again = np.setdiff1d(np.arange(n), marked)
     for name in _writer.RESULT_COLUMNS:
-        a, b = got[name], want[name]
-        if name == "stop_time":
-            a, b = np.delete(a, marked), np.delete(b, marked)
-        if a.dtype.kind == "f":
-            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15, err_msg=name)
-        else:
+        a, b = got[name][marked], want[name][marked]
+        if name != "stop_time":
             np.testing.assert_array_equal(a, b, err_msg=name)
-    assert np.mean(got["converged"]) > 0.9
+    for name in ("vx", "vy", "w"):
+        np.testing.assert_allclose(got[name][again], want[name][again], rtol=0, atol=1e-4, err_msg=name)
+    assert np.all(got["converged"]) and np.all(got["residual"] <= 1e-6)
 
 
 def test_warm_plan_loads_the_compiled_planner(tmp_path):
