@@ -6,10 +6,6 @@ import pathlib
 # Equinox's runtime checks compile to host callbacks, which JAX never writes to its
 # persistent cache; every solve here runs with throw=False, so NaN mode changes no result.
 os.environ.setdefault("EQX_ON_ERROR", "nan")
-# The suite is dominated by compiling diffrax loops, not by running them: XLA's CPU backend at
-# optimisation level 0 compiles a planner ~40 % faster and runs it ~2x slower, a net win here.
-# It changes no algorithm (no fast-math either way); notebooks and CLI subprocesses inherit it.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax  # noqa: E402
 
