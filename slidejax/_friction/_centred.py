@@ -33,9 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._about_centre import about_centre
 from ._base import AbstractFriction
 from ._common import safe_sqrt
-from ._gauss import node_sum
 
 _H_FLOOR = 1e-8  # |h| / L below which an edge's triangle collapses (`_along_edge`)
 
@@ -110,18 +110,10 @@ class CentredRule(AbstractFriction):
         return True
 
     def body_frame(self, body, vb: Float[Array, 2], w: Float[Array, ""]):
-        speed2 = vb[0] ** 2 + vb[1] ** 2
         switch = self.switch if body.density_fn is None else self.smooth_switch
-        far = speed2 >= (switch * body.radius * w) ** 2
-        w_safe = jnp.where(far, 1.0, w)
-        c = jnp.stack([-vb[1], vb[0]]) / w_safe  # v_b + w z x (r - c) = 0 at r = c
-        g_int, d_int = fan_integrals(body, c, int(self.along), int(self.radial))
-        sign = jnp.sign(w_safe)
-        k = -body.mu * body.g
-        f_fan = k * sign * jnp.stack([-g_int[1], g_int[0]])
-        t_fan = k * sign * (d_int + jnp.dot(c, g_int))
-        f_far, t_far = node_sum(body, vb, w)
-        return jnp.where(far, f_far, f_fan), jnp.where(far, t_far, t_fan)
+        return about_centre(
+            body, vb, w, switch, lambda c: fan_integrals(body, c, int(self.along), int(self.radial))
+        )
 
 
 def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._about_centre import about_centre
 from ._base import AbstractFriction
 from ._common import safe_sqrt
-from ._gauss import node_sum
 
 
 class EdgeIntegrals(AbstractFriction):
@@ -38,17 +38,9 @@ class EdgeIntegrals(AbstractFriction):
         return False
 
     def body_frame(self, body, vb, w):
-        speed2 = vb[0] ** 2 + vb[1] ** 2
-        far = speed2 >= (self.switch * body.radius * w) ** 2
-        w_safe = jnp.where(far, 1.0, w)
-        c = jnp.stack([-vb[1], vb[0]]) / w_safe  # v_b + w z x (r - c) = 0 at r = c
-        grad_int, dist_int = _edge_integrals(body.edges, body.edge_density, c)
-        sign = jnp.sign(w_safe)
-        k = -body.mu * body.g
-        f_edge = k * sign * jnp.stack([-grad_int[1], grad_int[0]])
-        t_edge = k * sign * (dist_int + jnp.dot(c, grad_int))
-        f_gauss, t_gauss = node_sum(body, vb, w)
-        return jnp.where(far, f_gauss, f_edge), jnp.where(far, t_gauss, t_edge)
+        return about_centre(
+            body, vb, w, self.switch, lambda c: _edge_integrals(body.edges, body.edge_density, c)
+        )
 
 
 def _edge_integrals(edges, density, c):
