@@ -135,11 +135,12 @@ def _mesh(devices, workers):
 
 
 # Defaults of plan_batch, chosen by measurement (benchmarks/batch_throughput.py, see README):
-# Broyden from the closed-form model Jacobian (no finite differences), rtol 1e-7 (the
-# landing tolerance is 1e-6; re-simulated at rtol 1e-11 plans land within 1.4e-6), small
-# chunks, warm-started waves.
+# Broyden from the closed-form model Jacobian (no finite differences), rtol 2e-8 with the
+# slide-to-rest step control (`_stop_step`: integration error of the final pose <= 1.5e-6
+# over 1024 planned launches, as plain PID control at 1e-7, in 28 steps instead of 73),
+# small chunks, warm-started waves.
 BATCH_METHOD = "broyden_model"
-BATCH_SETTINGS = SolverSettings(rtol=1e-7, atol=1e-7)
+BATCH_SETTINGS = SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)
 CHUNK = 64
 FIRST_WAVE = 1 / 8  # share of the goals planned from the automatic guess
 GROWTH = 8.0  # each later wave: (GROWTH - 1) x everything solved before it
@@ -174,7 +175,7 @@ def plan_batch(
     - `method`: as for `plan`; default "broyden_model" (Broyden from the closed-form model
       Jacobian or a neighbour's, no finite differences). "newton" is exact-Jacobian Newton.
     - `formulation`, `tol`, `max_iterations`: as for `plan`.
-    - `settings`: ODE settings; default `SolverSettings(rtol=1e-7, atol=1e-7)`.
+    - `settings`: ODE settings; default `SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)`.
     - `chunk_size`: goals per compiled call; the last chunk is padded, so one compilation
       serves every N. Rounded up to a multiple of the number of devices.
     - `devices`: jax devices to shard each chunk over (default: all, on a multi-GPU host).

@@ -16,6 +16,7 @@ from jaxtyping import Array, Float, Int
 
 from ._friction import friction
 from ._status import SimulationStatus
+from ._stop_step import StopApproach
 
 STOP_SPEED = 1e-4
 
@@ -37,6 +38,11 @@ def _stop_condition(t, y, args, **kwargs):
     cache sees the same function on every call."""
     body, _, stop_speed = args
     return speed(body, y) - stop_speed
+
+
+def _speed_of(y, args):
+    """The speed for `StopApproach`; module-level for diffrax's jit cache, as `_stop_condition`."""
+    return speed(args[0], y)
 
 
 def speed(body, state) -> Float[Array, ""]:
@@ -88,13 +94,31 @@ class Trajectory(eqx.Module):
 
 
 class SolverSettings(eqx.Module):
-    """How the ODE is integrated: the diffrax solver, tolerances, step cap, stop speed."""
+    """How the ODE is integrated: the diffrax solver, tolerances, step cap, stop speed.
+
+    - `stop_approach`: the share of the predicted time to the stop that one step may take,
+      with the error controller's proposals scaled to the shrinking time left
+      (`_stop_step.StopApproach`: half the steps of plain control at the same accuracy);
+      None: diffrax's plain `PIDController`.
+    - `landing_errors`: weight velocity errors by the share of the initial speed left, so
+      that the tolerance is spent on the final pose (a further ~25 % fewer steps). The
+      velocities near the stop are then only good to ~1e-4: for planning, which needs the
+      landing, not for `simulate` users who read the final velocities (`plan_batch` sets it).
+    """
 
     solver: diffrax.AbstractSolver = diffrax.Tsit5()
     rtol: float = 1e-9
     atol: float = 1e-9
     max_steps: int = 2048
     stop_speed: float = STOP_SPEED
+    stop_approach: float | None = 0.8
+    landing_errors: bool = eqx.field(default=False, static=True)
+
+    def controller(self) -> diffrax.AbstractAdaptiveStepSizeController:
+        pid = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
+        if self.stop_approach is None:
+            return pid
+        return StopApproach(pid, _speed_of, self.stop_approach, weighted=self.landing_errors)
 
 
 def integrate(
@@ -119,7 +143,7 @@ def integrate(
         y0=state0,
         args=(body, time_scale, settings.stop_speed),
         saveat=saveat,
-        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
+        stepsize_controller=settings.controller(),
         adjoint=adjoint,
         event=event,
         max_steps=settings.max_steps,

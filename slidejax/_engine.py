@@ -14,7 +14,7 @@ import threading
 import jax
 import numpy as np
 
-from . import _lanes, _warm
+from . import _lane_calls, _lanes, _warm
 from ._chunk import blank, solve_chunk
 from ._guess import ROUNDS
 from ._pool import in_threads, in_workers
@@ -111,7 +111,7 @@ def _exact_jacobians(payload, rows, goals_local, starts, chunk, run):
         src = rows[s : s + chunk]
         pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
         v = _warm.velocity_start_frame(run.out["velocity"][src[pad]], starts[src[pad]])
-        jac = np.asarray(_lanes.exact_jacobians(host_body, goals_local[src[pad]], v, config))
+        jac = _lane_calls.exact_jacobians(host_body, goals_local[src[pad]], v, config)
         run.out["jacobian"][src] = jac[: src.size]
         run.out["ode_solves"][src] += 4
 

@@ -25,7 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._guess import ROUNDS, closed_form, model_jacobian, rescale
 from ._planner import FORMULATIONS, outcome
 from ._residuals import to_start_frame, velocity_to_world
-from ._solvers import Broyden, ShootingState, given_jacobian
+from ._solvers import Broyden, ShootingState, given_jacobian, value_and_jacobian
 
 TRACES = {"lanes": 0}  # traces of `cycle` (one per compilation), read by the tests
 
@@ -180,16 +180,13 @@ def finish(lane: Lane, config):
     return outcome(method, tol, lane.goal, lane.start, lane.y, velocity, lane.state, lane.guess_solves, steps)
 
 
-@eqx.filter_jit
-def cycle(body, lanes, new, refill, config, calls: int):
+def cycle_lanes(body, lanes, new, refill, config, calls: int):
     """Report every lane's Plan, refill the lanes marked `refill` with `new` goals, and
-    advance every lane by `calls` simulations. Returns (plans, lanes, steps (calls, L))."""
+    advance every lane by `calls` simulations. Returns (plans, lanes, steps (calls, L)).
+    Compiled by `_lane_calls.LaneCalls` (once per body shape and configuration)."""
     TRACES["lanes"] += 1
     plans = jax.vmap(lambda ln: finish(ln, config))(lanes)
-    goal, start, warm_v, warm_jac, use_warm, rows = new
-    made = jax.vmap(lambda g, s, v, j, u, r: fresh(body, g, s, v, j, u, r, config))(
-        goal, start, warm_v, warm_jac, use_warm, rows
-    )
+    made = make_lanes(body, new, config)
     lanes = jax.tree_util.tree_map(
         lambda a, b: jnp.where(jnp.reshape(refill, (-1,) + (1,) * (a.ndim - 1)), a, b), made, lanes
     )
@@ -202,16 +199,14 @@ def cycle(body, lanes, new, refill, config, calls: int):
     return plans, lanes, steps
 
 
-@eqx.filter_jit
-def _make(body, new, config):
+def make_lanes(body, new, config):
+    """Fresh lanes for the refill inputs `new` = (goal, start, warm v, warm J, use warm, row)."""
     return jax.vmap(lambda g, s, v, j, u, r: fresh(body, g, s, v, j, u, r, config))(*new)
 
 
-@eqx.filter_jit
-def exact_jacobians(body, goals_local, velocities, config):
+def jacobians_at(body, goals_local, velocities, config):
     """d(final pose)/d(velocity) at each (start frame) velocity, by forward mode: n + 1 problems."""
     method, residual, tol, _ = _config_parts(config)
-    from ._solvers import value_and_jacobian
 
     def one(g, v):
         _, _, jac = value_and_jacobian(residual, v, (body, g, tol))
@@ -245,8 +240,11 @@ def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, st
         return tuple(jnp.asarray(x) for x in (g, s, wv, wj, use, new_rows.astype(np.int32))), refill
 
     new, _ = inputs(np.arange(min(width, n)))
-    lanes = _make(body, new, config)
-    phase = np.asarray(lanes.phase)
+    from ._lane_calls import LaneCalls
+
+    compiled = LaneCalls(body, config, width, calls)
+    lanes = compiled.make(new)
+    phase = np.asarray(lanes["phase"])
     while True:
         finished = np.flatnonzero((phase == DONE) & (row_of >= 0))
         if finished.size == 0 and cursor[0] >= n and np.all(phase == DONE):
@@ -255,10 +253,10 @@ def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, st
         held = row_of[finished].copy()
         row_of[finished] = -1
         new, refill = inputs(free[: max(0, min(free.size, n - cursor[0]))])
-        plans, lanes, steps = cycle(body, lanes, new, jnp.asarray(refill), config, calls)
+        plans, lanes, steps = compiled.cycle(lanes, new, refill)
         if finished.size:
-            on_done(held, {k: np.asarray(getattr(plans, k))[finished] for k in plans.__dataclass_fields__})
-        phase = np.asarray(lanes.phase)
+            on_done(held, {k: np.asarray(v)[finished] for k, v in plans.items()})
+        phase = np.asarray(lanes["phase"])
         if stats is not None:
             st = np.asarray(steps)
             with lock:

@@ -20,6 +20,8 @@ simulation of the returned velocity instead of running it again.
 
 from __future__ import annotations
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
@@ -117,6 +119,10 @@ class BoundaryValueResidual(eqx.Module):
     before the stop, continuous and once differentiable across it, and beyond it keeps the
     slope q'(t_s) in T_f (for S, minus about mu g), so Newton is pulled back to the
     extrapolated stop time, within about stop_speed / (mu g) of the stop event.
+
+    The fourth component is a velocity at tau = 1, so this form never weights the errors
+    for the landing (`SolverSettings.landing_errors`): that loosens the velocity tolerance
+    near the stop, where this residual needs it.
     """
 
     settings: SolverSettings = SolverSettings()
@@ -131,9 +137,8 @@ class BoundaryValueResidual(eqx.Module):
         body, goal, tol = args
         tf = jnp.maximum(s[3], 1e-9)  # the rescaled time runs forward only
         state0 = jnp.concatenate([jnp.zeros(3), s[:3]])
-        sol = integrate(
-            body, state0, 1.0, time_scale=tf, settings=self.settings, adjoint=diffrax.ForwardMode()
-        )
+        settings = dataclasses.replace(self.settings, landing_errors=False)
+        sol = integrate(body, state0, 1.0, time_scale=tf, settings=settings, adjoint=diffrax.ForwardMode())
         end = sol.ys[-1]
         past_stop = tf * (1.0 - sol.ts[-1])  # T_f - t_s, or 0 when it has not stopped
         acc = accelerations(body, end)

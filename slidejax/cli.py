@@ -167,8 +167,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--goals", type=Path, required=True, help="CSV (header X,Y,theta) or .npy (N, 3)")
     p.add_argument("--out", type=Path, required=True, help="output CSV, one row per goal in input order")
     _add_solver_options(p, "broyden_model")  # plan_batch's default
-    p.add_argument("--chunk-size", type=int, default=64, metavar="N", help="lanes per thread (goals in flight)")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="planning threads (default: CPU cores)")
+    p.add_argument("--chunk-size", type=int, default=64, metavar="N", help="lanes per thread (in flight)")
+    p.add_argument(
+        "--threads", type=int, default=None, metavar="N", help="planning threads (default: CPU cores)"
+    )
     p.add_argument("--workers", type=int, default=1, metavar="N", help="CPU processes planning side by side")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run of the same command")
     p.add_argument(

@@ -95,7 +95,9 @@ def test_past_the_stop_the_pose_is_flat_and_the_speed_continues_linearly(tpbv, s
     assert ok.all()
     np.testing.assert_allclose(rs[:, :3] * TOL.pose_scale() + GOAL, np.broadcast_to(pose, (K, 3)), atol=1e-9)
     slopes = np.diff(rs[:, 3]) / np.diff(ts)
-    np.testing.assert_allclose(slopes, slopes[0], rtol=1e-8)
+    # Each T_f is its own discretisation in tau, so the deceleration at the stop event that
+    # sets the slope agrees between them to the integration's accuracy (~1e-8), not to ulps.
+    np.testing.assert_allclose(slopes, slopes[0], rtol=1e-7)
     assert slopes[0] < 0  # friction decelerates: the continued speed crosses zero ...
     t_zero = ts[0] - rs[0, 3] / slopes[0]
     assert 0 < t_zero - t_s < 1e-3  # ... just after the stop event (stop_speed = 1e-4 m/s)

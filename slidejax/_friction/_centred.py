@@ -156,12 +156,29 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
 
 def _sinh_rule(x1, x2, h, low, along: int):
     """sigma_j = |h| sinh t_j at the Gauss points t_j of [asinh(x1/|h|), asinh(x2/|h|)], the
-    weights W_j and the interval length (E,)."""
+    weights W_j and the interval length (E,).
+
+    sinh(t_j) = (E_j - 1/E_j) / 2 with E_j = exp(t_j), and the exponentials come in pairs:
+    Gauss-Legendre nodes are symmetric, x and 1 - x, so exp(tau1 + span x) = e1 exp(span x)
+    and exp(tau1 + span (1 - x)) = e2 / exp(span x), where e1 = exp(tau1) and e2 = exp(tau2)
+    are algebraic in x/|h|. Half the nodes need one exponential each, instead of every node
+    a sinh (the transcendental functions were 60 % of the rule's cost). sigma_j keeps an
+    absolute error of ulps of |h| cosh t_j, which is all its uses need.
+    """
     ah = jnp.where(low, 1.0, jnp.abs(h))  # keeps the unused branch finite
-    tau1, tau2 = jnp.arcsinh(x1 / ah), jnp.arcsinh(x2 / ah)
+    e1, e2 = _exp_asinh(x1 / ah), _exp_asinh(x2 / ah)
+    span = jnp.log(e2 / e1)
     xs, ws = _gauss01(along)
-    span = tau2 - tau1
-    return ah[:, None] * jnp.sinh(tau1[:, None] + span[:, None] * xs), span[:, None] * ws, span
+    half = (along + 1) // 2  # the nodes x <= 1/2, the middle one included when `along` is odd
+    e = jnp.exp(span[:, None] * xs[:half])
+    big = jnp.concatenate([e1[:, None] * e, (e2[:, None] / e[:, : along // 2])[:, ::-1]], axis=1)
+    return ah[:, None] * 0.5 * (big - 1.0 / big), span[:, None] * ws, span
+
+
+def _exp_asinh(q):
+    """exp(asinh q) = q + sqrt(1 + q^2), written without cancellation for q < 0."""
+    root = jnp.sqrt(1.0 + q * q)
+    return jnp.where(q >= 0, q + root, 1.0 / (root - q))
 
 
 def _grazing_span(x1, x2, h):

@@ -1,0 +1,130 @@
+"""The compiled calls of continuous batching over flat arrays, so that `slidejax batch` can
+keep them on disk (`_aot`) and a warm run neither traces nor compiles.
+
+A pool of lanes (`_lanes.Lane`) is a pytree of some thirty leaves whose structure is known
+only by tracing the planner, and a loaded executable must be told the structure of its
+inputs and outputs before it runs. So the pool crosses the boundary of a compiled call
+packed into three arrays, float64, int64 and bool, (width, k) each (`_pack`), unpacked
+inside by a template that only tracing (compilation) needs. The host reads the phases and
+the finished lanes' `Plan` fields, which are fixed names. In the library (no `_aot`
+folder) the same functions are compiled once per process and kept in memory.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _aot, _lanes
+from ._planner import Plan
+
+PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
+_KINDS = (("f", jnp.float64), ("i", jnp.int64), ("b", jnp.bool_))
+_LOCK = threading.Lock()  # two threads asking at once compile once
+
+
+def _kind(dtype) -> str:
+    kind = np.dtype(dtype).kind
+    return "i" if kind in "iu" else kind
+
+
+def _pack(lanes, width: int) -> dict:
+    """The leaves of `lanes`, flattened per lane and concatenated by kind: {"f", "i", "b"}."""
+    leaves = jax.tree.leaves(lanes)
+    out = {}
+    for kind, dtype in _KINDS:
+        parts = [jnp.reshape(x, (width, -1)).astype(dtype) for x in leaves if _kind(x.dtype) == kind]
+        out[kind] = jnp.concatenate(parts, axis=1) if parts else jnp.zeros((width, 0), dtype)
+    return out
+
+
+def _unpack(packed: dict, template):
+    """The pool that `_pack` packed, given a pool of the same structure (shapes and dtypes)."""
+    leaves, tree = jax.tree.flatten(template)
+    at = {kind: 0 for kind, _ in _KINDS}
+    out = []
+    for x in leaves:
+        kind, size = _kind(x.dtype), int(np.prod(x.shape[1:], dtype=np.int64))
+        block = packed[kind][:, at[kind] : at[kind] + size]
+        out.append(jnp.reshape(block, x.shape).astype(x.dtype))
+        at[kind] += size
+    return jax.tree.unflatten(tree, out)
+
+
+def _example_new(width: int):
+    """Refill inputs of `width` lanes (goal, start, warm velocity, warm Jacobian, use, row)."""
+    z3 = np.zeros((width, 3))
+    return (z3, z3, z3, np.zeros((width, 3, 3)), np.zeros(width, bool), np.full(width, -1, np.int32))
+
+
+class LaneCalls:
+    """`make(new) -> pool` and `cycle(pool, new, refill) -> (plans, pool, steps)` for one body,
+    configuration, width and number of simulations per cycle. A pool is the packed dict,
+    with its lanes' `phase` (numpy) under "phase"; `plans` a dict of `Plan` fields."""
+
+    def __init__(self, body, config, width: int, calls: int):
+        leaves, rebuild, identity = _aot.split(body)
+        self.leaves = leaves
+        new = _example_new(width)
+        settings = (repr(config), identity, width, calls)
+
+        def template(b):
+            return jax.eval_shape(lambda: _lanes.make_lanes(b, tuple(map(jnp.asarray, new)), config))
+
+        def make_fn():
+            def fn(leaves, new):
+                lanes = _lanes.make_lanes(rebuild(leaves), new, config)
+                return {**_pack(lanes, width), "phase": lanes.phase}
+
+            return fn
+
+        def cycle_fn():
+            def fn(leaves, packed, new, refill):
+                b = rebuild(leaves)
+                lanes = _unpack(packed, template(b))
+                plans, lanes, steps = _lanes.cycle_lanes(b, lanes, new, refill, config, calls)
+                return {
+                    **{f"plan_{k}": getattr(plans, k) for k in PLAN_FIELDS},
+                    **_pack(lanes, width),
+                    "phase": lanes.phase,
+                    "steps": steps,
+                }
+
+            return fn
+
+        with _LOCK:
+            pool_keys = ("f", "i", "b", "phase")
+            self._make = _aot.compiled("lanes_make", make_fn, (leaves, new), pool_keys, settings)
+            example = self._make(leaves, new)
+            packed = {k: np.asarray(example[k]) for k in ("f", "i", "b")}
+            keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + ("f", "i", "b", "phase", "steps")
+            self._cycle = _aot.compiled(
+                "lanes_cycle", cycle_fn, (leaves, packed, new, np.zeros(width, bool)), keys, settings
+            )
+
+    def make(self, new) -> dict:
+        return dict(self._make(self.leaves, tuple(new)))
+
+    def cycle(self, pool: dict, new, refill):
+        out = self._cycle(self.leaves, {k: pool[k] for k in ("f", "i", "b")}, tuple(new), refill)
+        plans = {k: out[f"plan_{k}"] for k in PLAN_FIELDS}
+        return plans, {k: out[k] for k in ("f", "i", "b", "phase")}, out["steps"]
+
+
+def exact_jacobians(body, goals_local, velocities, config):
+    """`_lanes.jacobians_at` through `_aot`: (k, 3, 3) numpy, for (k, 3) inputs."""
+    leaves, rebuild, identity = _aot.split(body)
+    args = (leaves, np.asarray(goals_local, float), np.asarray(velocities, float))
+
+    def make():
+        def fn(leaves, g, v):
+            return {"jacobian": _lanes.jacobians_at(rebuild(leaves), g, v, config)}
+
+        return fn
+
+    with _LOCK:
+        run = _aot.compiled("lanes_jacobians", make, args, ("jacobian",), (repr(config), identity))
+    return np.asarray(run(*args)["jacobian"])

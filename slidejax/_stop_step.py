@@ -1,0 +1,95 @@
+"""A step-size controller for a slide to rest.
+
+Coulomb friction depends only on the direction of the velocity, and near the stop the
+motion is self-similar in the time left: the direction of (v, w L) settles like a power of
+it, so the step an error tolerance allows is a fixed share of the time left. diffrax's
+integral controller proposes the next step from the last one as if the problem were
+stationary; here the needed step shrinks by that share every step, so about every other
+step is rejected (measured: 74 steps, 40 accepted, for a typical planned launch at rtol 1e-7).
+
+`StopApproach` wraps a `diffrax.PIDController` and predicts the stop after each accepted
+step from the secant of the speed S over it, t* = t1 + S1 (t1 - t0) / (S0 - S1). Then:
+- **the proposal keeps its share of the time left**: it is scaled by (t* - t1) / (t* - t0),
+  the shrinking of the time left over the step just taken (no more reject-accept cycles:
+  37 steps, 34 accepted, the same accuracy of pose and velocity);
+- **no step lands past the stop**: the next step may take at most `fraction` of t* - t1,
+  because past the stop the friction flips and the step would be rejected;
+- optionally (`weighted`) **velocity errors count in units of the landing**: weighted by
+  the share of the initial speed left, S / S0. A velocity error dv at speed S moves the
+  final pose by about dv S / (mu g) (it persists until the stop, S / (mu g) later), so at
+  S = S0 the control is diffrax's own, and later the same tolerance buys the same accuracy
+  of the landing instead of ever more in a tail that moves the body by S^2 / (2 mu g).
+  The velocities near the stop are then loose (~1e-4): for planning, not for reading them.
+
+The controller only chooses steps, so (like diffrax's own) it carries no gradient: the
+derivatives of a solution are those of its discretisation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+from jax import lax
+
+
+class StopApproach(diffrax.AbstractAdaptiveStepSizeController):
+    """`controller` with its steps kept to the shrinking time left and short of the stop.
+
+    **Arguments:**
+    - `controller`: the `diffrax.PIDController` whose proposals are used and capped.
+    - `speed`: `speed(y, args)`, the scalar that reaches zero at the stop; the state is
+      (pose (3), velocity (3)).
+    - `fraction`: share of the predicted time left that one step may take (0 < f < 1).
+    - `weighted`: weight the velocity errors by S / S0 (False: the plain error norm).
+      Only for uses that need the final pose, not the velocities near the stop.
+    """
+
+    controller: diffrax.PIDController
+    speed: Callable = eqx.field(static=True)
+    fraction: float = 0.8
+    weighted: bool = eqx.field(default=False, static=True)
+
+    @property
+    def rtol(self):
+        return self.controller.rtol
+
+    @property
+    def atol(self):
+        return self.controller.atol
+
+    @property
+    def norm(self):
+        return self.controller.norm
+
+    def __check_init__(self):
+        if not 0.0 < self.fraction < 1.0:
+            raise ValueError(f"stop_approach fraction must be in (0, 1) (got {self.fraction})")
+
+    def wrap(self, direction):
+        return eqx.tree_at(lambda c: c.controller, self, self.controller.wrap(direction))
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        t1, inner = self.controller.init(terms, t0, t1, y0, dt0, args, func, error_order)
+        return t1, (inner, lax.stop_gradient(self.speed(y0, args)))
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        inner, s_ref = controller_state
+        s0, s1 = self.speed(y0, args), self.speed(y1_candidate, args)
+        if self.weighted:
+            share = jnp.minimum(1.0, jnp.maximum(s0, s1) / jnp.where(s_ref > 0, s_ref, 1.0))
+            y_error = jnp.concatenate([y_error[:3], lax.stop_gradient(share) * y_error[3:]])
+        keep, next_t0, next_t1, made_jump, inner, result = self.controller.adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, inner
+        )
+        drop = s0 - s1
+        # Only an accepted, decelerating step predicts the stop; otherwise keep the proposal.
+        usable = keep & (drop > 0) & (s1 > 0)
+        left = jnp.where(usable, s1 * (t1 - t0) / jnp.where(usable, drop, 1.0), jnp.inf)
+        # The step the error allowed was a share of the time left then; keep that share.
+        shrink = jnp.where(usable, left / jnp.where(usable, left + (t1 - t0), 1.0), 1.0)
+        next_t1 = next_t0 + lax.stop_gradient(shrink) * (next_t1 - next_t0)
+        cap = lax.stop_gradient(next_t0 + self.fraction * left)
+        return keep, next_t0, jnp.minimum(next_t1, cap), made_jump, (inner, s_ref), result
