@@ -142,8 +142,12 @@ def _mesh(devices, workers):
 BATCH_METHOD = "broyden_model"
 BATCH_SETTINGS = SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)
 CHUNK = 64
-FIRST_WAVE = 1 / 8  # share of the goals planned from the automatic guess
-GROWTH = 8.0  # each later wave: (GROWTH - 1) x everything solved before it
+# Waves: 1/16 of the goals from the automatic guess, then all the rest warm-started from
+# them. Measured at N = 10,000 (pentagon, same run): 1/16 and 16: 582 plans/s, 5.11 IVPs;
+# 1/8 and 8: 502, 5.20; 1/16 and 4: 397, 5.38 (each anchor costs an exact Jacobian, and
+# lanes started from the guess vary more in steps than warm ones); 1/32 and 32: 573, 5.29.
+FIRST_WAVE = 1 / 16  # share of the goals planned from the automatic guess
+GROWTH = 16.0  # each later wave: (GROWTH - 1) x everything solved before it
 ANGLE_LENGTH = 0.5  # metres that one radian counts as when looking for the nearest goal
 
 

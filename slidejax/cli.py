@@ -27,15 +27,26 @@ DEFAULT_CACHE = Path("~/.cache/slidejax/jax")
 METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton", "broyden_model")
 FORMULATION_CHOICES = ("event", "tpbv")
 AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_aot`)
+# batch keeps them too when continuous batching plans it (`_lanes.serves`, `_lane_calls`)
+LANE_METHODS = ("newton", "fd_newton", "broyden_model")
 
 
-def configure_cache(command: str = "batch") -> str | None:
+def uses_aot(args) -> bool:
+    """Whether this run keeps whole executables (`_aot`) rather than JAX's persistent cache."""
+    if args.command in AOT_COMMANDS:
+        return True
+    lanes = args.command == "batch" and args.formulation == "event" and args.method in LANE_METHODS
+    return lanes and args.workers <= 1
+
+
+def configure_cache(command: str = "batch", aot: bool | None = None) -> str | None:
     """Keep compiled code on disk for this process; return the folder.
 
     The folder is `$SLIDEJAX_CACHE_DIR`, else ~/.cache/slidejax/jax; `SLIDEJAX_NO_CACHE=1`
-    turns it off. `plan` and `simulate` keep whole compiled executables in its `aot`
-    subfolder (`_aot`), which skips tracing as well as compiling; the other commands use
-    JAX's persistent compilation cache there. The two do not mix in one process: an
+    turns it off. `plan`, `simulate` and a `batch` that continuous batching plans (`aot`
+    True; default: the command is in `AOT_COMMANDS`) keep whole compiled executables in
+    its `aot` subfolder (`_aot`), which skips tracing as well as compiling; the other
+    commands use JAX's persistent compilation cache there. The two do not mix in one process: an
     executable that the persistent cache handed back serialises incompletely.
 
     Equinox's runtime checks (`eqx.error_if`) compile to host callbacks, which neither
@@ -61,7 +72,7 @@ def configure_cache(command: str = "batch") -> str | None:
 
         os.environ["EQX_ON_ERROR"] = "nan"
         equinox._errors.EQX_ON_ERROR = "nan"
-    if command in AOT_COMMANDS:
+    if command in AOT_COMMANDS if aot is None else aot:
         _aot.use_folder(folder / "aot")
         return str(folder)
     settings = {
@@ -211,7 +222,7 @@ COMMANDS = {
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 not converged/stopped, 2 bad input)."""
     args = _parser().parse_args(argv)
-    configure_cache(args.command)
+    configure_cache(args.command, uses_aot(args))
     try:
         return COMMANDS[args.command](args)
     except ModuleNotFoundError as e:

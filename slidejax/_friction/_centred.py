@@ -75,21 +75,27 @@ class CentredRule(AbstractFriction):
       |c| and cancel (constant pieces lose ~(|c| / radius)^2 ulps), and along rays that long
       a density function needs ever more radial points; the cloud's error instead falls
       with |c|. Where they cross (benchmarks/friction_accuracy.py) both are ~1e-12.
-    - `far_order`, `far_subdivisions`, `smooth_far_subdivisions`: the body-fixed
-      collapsed-Gauss cloud used beyond the switch (subdivisions for a density function).
+    - `far_order`, `far_subdivisions`: the body-fixed collapsed-Gauss cloud used beyond
+      the switch for constant pieces. Order 5 is within 2e-12 of the closed form from 8
+      radii on for the paper's triangle and pentagon (order 4: 7e-10; 6: 1e-13, with 44 %
+      more nodes), and the cloud is evaluated at every step, near or far.
+    - `smooth_far_order`, `smooth_far_subdivisions`: the cloud for a density function,
+      beyond `smooth_switch`.
     """
 
     along: int = 20
     radial: int = 10
     switch: float = 8.0
     smooth_switch: float = 2.0
-    far_order: int = 6
+    far_order: int = 5
     far_subdivisions: int = 1
+    smooth_far_order: int = 6
     smooth_far_subdivisions: int = 2
 
     def __check_init__(self):
-        for name in ("along", "radial", "far_order", "far_subdivisions", "smooth_far_subdivisions"):
-            value, least = getattr(self, name), 2 if name in ("along", "far_order") else 1
+        orders = ("along", "far_order", "smooth_far_order")
+        for name in ("radial", "far_subdivisions", "smooth_far_subdivisions") + orders:
+            value, least = getattr(self, name), 2 if name in orders else 1
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"CentredRule {name} must be an integer >= {least} (got {value!r})")
         for name in ("switch", "smooth_switch"):
@@ -104,7 +110,9 @@ class CentredRule(AbstractFriction):
         return int(self.far_order), int(self.far_subdivisions)
 
     def node_rule(self, smooth: bool) -> tuple[int, int]:
-        return int(self.far_order), int(self.smooth_far_subdivisions if smooth else self.far_subdivisions)
+        if smooth:
+            return int(self.smooth_far_order), int(self.smooth_far_subdivisions)
+        return int(self.far_order), int(self.far_subdivisions)
 
     def needs_edges(self) -> bool:
         return True
