@@ -5,11 +5,13 @@ Bodies: the paper's triangle and pentagon (`slidejax/examples/*.toml`: rho 200, 
 g 9.8, the default friction rule). Goals: distance 0.3-3 m in any direction, rotation
 -3..3 rad, pose tolerance 1e-6 (the default). Setups:
 - `default`: `plan_batch(body, goals)`: Broyden from the model / a neighbour's Jacobian,
-  rtol 1e-7, warm-started waves, continuous batching, threads = the CPU cores;
+  rtol 2e-8 with the slide-to-rest step control and landing-weighted errors, warm-started
+  waves, continuous batching, threads = the CPU cores;
 - `default, 1 thread`: the same on one thread (the two-core speed-up);
-- `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults.
-The one-thread and Newton rows run up to N = --others-max (default 10000; the committed
-run used 1000: time on a shared machine).
+- `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults;
+- `plain PID rtol 1e-7` (largest N only): the defaults but diffrax's plain `PIDController`
+  at rtol 1e-7, the batch's step control before `_stop_step` (the same engine otherwise).
+The one-thread and Newton rows run at N = 1000 and up to --others-max (default 10000).
 For each: plans/s, mean initial-value problems (IVPs) per plan as `Plan.ode_solves`
 counts them, iterations, lane utilisation (useful / executed ODE steps), converged share,
 the largest landing error of the plans' own checks, and for 100 random converged plans the
@@ -121,6 +123,14 @@ def bench_body(name, sizes, n_scipy, log, others_max):
                 f"  independent re-simulation of {extra['independent_k']}: "
                 f"max error {extra['independent_max_error']:.2e}"
             )
+    # The same engine with the step control before this round (diffrax's plain PID at rtol
+    # 1e-7, the batch default then): what `_stop_step` and the landing weights gained.
+    n = max(sizes)
+    plain = sj.SolverSettings(rtol=1e-7, atol=1e-7, stop_approach=None)
+    sj.plan_batch(body, goals[:600], settings=plain)
+    _, row = run(body, goals[:n], "plain PID rtol 1e-7", settings=plain)
+    rows.append(dict(body=name, **row))
+    log(f"  plain PID rtol 1e-7 N={n}: {row['plans_per_s']:.0f} plans/s")
     others = [s for s in sizes if 1000 <= s <= others_max]
     for n in others:
         _, row = run(body, goals[:n], "default, 1 thread", threads=1)
@@ -197,7 +207,7 @@ def plot(result, path):
         return
     fig, axes = plt.subplots(1, len(result["bodies"]), figsize=(5 * len(result["bodies"]), 4), squeeze=False)
     for ax, name in zip(axes[0], result["bodies"]):
-        for setup in ("default", "default, 1 thread", "newton"):
+        for setup in ("default", "default, 1 thread", "newton", "plain PID rtol 1e-7"):
             rs = [r for r in result["rows"] if r["body"] == name and r["setup"] == setup]
             if rs:
                 ax.loglog([r["n"] for r in rs], [r["plans_per_s"] for r in rs], "o-", label=setup)

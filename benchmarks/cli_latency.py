@@ -5,8 +5,7 @@
 Each command runs as a fresh process with its own cache folder: once cold (empty cache),
 then `--repeats` times warm. Wall and CPU (user + sys of the child) seconds are recorded,
 with the load average beside them: on a shared machine wall time follows the load, CPU
-time much less. The package runs twice, as it is and with `patches/lazy__init__.py` as its
-`__init__` (a copy in a temporary folder), to show what lazy imports save.
+time much less. Targets (issue 10): warm `plan` < 3 s, warm `batch` of 1000 goals < 8 s.
 Writes benchmarks/results/cli_latency.{md,json}.
 """
 
@@ -41,27 +40,17 @@ def timed(argv, env) -> dict:
     return {"wall_s": wall, "cpu_s": cpu, "load": os.getloadavg()[0]}
 
 
-def package_copy(lazy: bool, folder: Path) -> Path:
-    """A folder to put on PYTHONPATH: this checkout's slidejax, with the lazy __init__ if asked."""
-    if not lazy:
-        return ROOT
-    shutil.copytree(ROOT / "slidejax", folder / "slidejax", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(ROOT / "patches" / "lazy__init__.py", folder / "slidejax" / "__init__.py")
-    return folder
-
-
-def measure(commands, lazy: bool, repeats: int, work: Path) -> dict:
-    path = package_copy(lazy, work / ("lazy" if lazy else "eager"))
+def measure(commands, repeats: int, work: Path) -> dict:
     out = {}
     for name, argv in commands.items():
-        env = dict(os.environ, PYTHONPATH=str(path), SLIDEJAX_CACHE_DIR=str(work / f"cache-{lazy}-{name}"))
+        env = dict(os.environ, PYTHONPATH=str(ROOT), SLIDEJAX_CACHE_DIR=str(work / f"cache-{name}"))
         for key in ("SLIDEJAX_NO_CACHE", "EQX_ON_ERROR"):
             env.pop(key, None)
         runs = [timed(argv(work), env) for _ in range(repeats + 1)]
         out[name] = {"cold": runs[0], "warm": runs[1:]}
         warm = min(runs[1:], key=lambda r: r["wall_s"])
         print(
-            f"{'lazy' if lazy else 'eager'} {name}: cold {runs[0]['wall_s']:.1f} s, warm best "
+            f"{name}: cold {runs[0]['wall_s']:.1f} s, warm best "
             f"{warm['wall_s']:.2f} s wall / {warm['cpu_s']:.2f} s CPU (load {warm['load']:.1f})",
             flush=True,
         )
@@ -99,12 +88,7 @@ def main():
         f"batch {n}": batch,
     }
     try:
-        results = {
-            "eager": measure(commands, False, args.repeats, work),
-            "lazy": measure(
-                {k: v for k, v in commands.items() if not k.startswith("batch")}, True, args.repeats, work
-            ),
-        }
+        results = measure(commands, args.repeats, work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     meta = {"cpus": os.cpu_count(), "python": sys.version.split()[0], "repeats": args.repeats}
@@ -113,19 +97,17 @@ def main():
     lines = [
         "# CLI latency",
         "",
-        f"{meta['cpus']} CPUs shared with other jobs; warm = best of "
+        f"{meta['cpus']} CPUs; warm = best of "
         f"{args.repeats} runs, each a fresh process. CPU = user + sys of that process.",
         "",
-        "| `__init__` | command | cold wall (s) | warm wall (s) | warm CPU (s) | load (1 min) |",
-        "|---|---|---:|---:|---:|---:|",
+        "| command | cold wall (s) | warm wall (s) | warm CPU (s) | load (1 min) |",
+        "|---|---:|---:|---:|---:|",
     ]
-    for variant, table in results.items():
-        for name, r in table.items():
-            w = min(r["warm"], key=lambda x: x["wall_s"])
-            lines.append(
-                f"| {variant} | {name} | {r['cold']['wall_s']:.1f} | {w['wall_s']:.2f} | "
-                f"{w['cpu_s']:.2f} | {w['load']:.1f} |"
-            )
+    for name, r in results.items():
+        w = min(r["warm"], key=lambda x: x["wall_s"])
+        lines.append(
+            f"| {name} | {r['cold']['wall_s']:.1f} | {w['wall_s']:.2f} | {w['cpu_s']:.2f} | {w['load']:.1f} |"
+        )
     (RESULTS / "cli_latency.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -23,6 +23,8 @@ from slidejax._residuals import (
 )
 
 TOL = Tolerance()
+
+
 @pytest.fixture(scope="module")
 def triangle():
     """The paper's model, the smoothed body-fixed cloud (App. B): past the stop the boundary-
