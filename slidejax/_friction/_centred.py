@@ -184,15 +184,17 @@ def _sinh_rule(x1, x2, h, low, along: int):
 
 
 def _exp_asinh(q):
-    """exp(asinh q) = q + sqrt(1 + q^2), written without cancellation for q < 0."""
-    root = jnp.sqrt(1.0 + q * q)
-    return jnp.where(q >= 0, q + root, 1.0 / (root - q))
+    """exp(asinh q) = q + sqrt(1 + q^2), as 1 / (|q| + sqrt(1 + q^2)) for q < 0: no
+    cancellation, and both branches finite (so are their derivatives, for the `where`)."""
+    grow = jnp.abs(q) + jnp.sqrt(1.0 + q * q)
+    return jnp.where(q >= 0, grow, 1.0 / grow)
 
 
 def _grazing_span(x1, x2, h):
     """int dsigma / |p| = asinh(x2/|h|) - asinh(x1/|h|), and 0 at h = 0 (where it is multiplied by h^2)."""
     hs = jnp.where(h == 0, 1.0, jnp.abs(h))
-    return jnp.where(h == 0, 0.0, jnp.arcsinh(x2 / hs) - jnp.arcsinh(x1 / hs))
+    # log(exp(asinh(q2)) / exp(asinh(q1))): a log and two square roots, a fifth of two arcsinh.
+    return jnp.where(h == 0, 0.0, jnp.log(_exp_asinh(x2 / hs) / _exp_asinh(x1 / hs)))
 
 
 def _constant_edge_sums(x1, x2, h, low, l_safe, along: int):

@@ -61,7 +61,10 @@ def node_sum(body, vb, w):
     x, y = body.nodes[:, 0], body.nodes[:, 1]
     ux = vb[0] - w * y  # eq. (4) in the body frame
     uy = vb[1] + w * x  # eq. (5)
-    inv = safe_rsqrt(smoothed_square(ux**2 + uy**2, body.node_smoothing2 * w**2))  # eq. (7)
+    speed2 = ux**2 + uy**2
+    if body.friction.node_smoothing:  # static; without smoothing its exponential is e^-inf = 0
+        speed2 = smoothed_square(speed2, body.node_smoothing2 * w**2)
+    inv = safe_rsqrt(speed2)  # eq. (7)
     mw = body.node_mass * inv
     fx, fy = jnp.sum(mw * ux), jnp.sum(mw * uy)
     t = jnp.sum(mw * (x * uy - y * ux))  # eq. (6): r x v_i
