@@ -54,25 +54,20 @@ def _unpack(packed: dict, template):
     return jax.tree.unflatten(tree, out)
 
 
-def _example_new(width: int):
-    """Refill inputs of `width` lanes (goal, start, warm velocity, warm Jacobian, use, row)."""
-    z3 = np.zeros((width, 3))
-    return (z3, z3, z3, np.zeros((width, 3, 3)), np.zeros(width, bool), np.full(width, -1, np.int32))
-
-
 class LaneCalls:
-    """`make(new) -> pool` and `cycle(pool, new, refill) -> (plans, pool, steps)` for one body,
-    configuration, width and number of simulations per cycle. A pool is the packed dict,
-    with its lanes' `phase` (numpy) under "phase"; `plans` a dict of `Plan` fields."""
+    """The lanes' compiled calls for one body, configuration, width and number of simulations
+    per cycle: `first`, the pool made from the refill inputs `new`, and `cycle(pool, new,
+    refill) -> (plans, pool, steps)`. A pool is the packed dict, with its lanes' `phase`
+    under "phase"; `plans` a dict of `Plan` fields."""
 
-    def __init__(self, body, config, width: int, calls: int):
+    def __init__(self, body, config, width: int, calls: int, new):
         leaves, rebuild, identity = _aot.split(body)
         self.leaves = leaves
-        new = _example_new(width)
+        new = tuple(new)
         settings = (repr(config), identity, width, calls)
 
         def template(b):
-            return jax.eval_shape(lambda: _lanes.make_lanes(b, tuple(map(jnp.asarray, new)), config))
+            return jax.eval_shape(lambda: _lanes.make_lanes(b, new, config))
 
         def make_fn():
             def fn(leaves, new):
@@ -97,16 +92,14 @@ class LaneCalls:
 
         with _LOCK:
             pool_keys = ("f", "i", "b", "phase")
-            self._make = _aot.compiled("lanes_make", make_fn, (leaves, new), pool_keys, settings)
-            example = self._make(leaves, new)
-            packed = {k: np.asarray(example[k]) for k in ("f", "i", "b")}
+            make = _aot.compiled("lanes_make", make_fn, (leaves, new), pool_keys, settings)
+            # the first pool is also the example that shapes (and keys) the cycle
+            self.first = dict(make(leaves, new))
+            packed = {k: self.first[k] for k in ("f", "i", "b")}
             keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + ("f", "i", "b", "phase", "steps")
             self._cycle = _aot.compiled(
                 "lanes_cycle", cycle_fn, (leaves, packed, new, np.zeros(width, bool)), keys, settings
             )
-
-    def make(self, new) -> dict:
-        return dict(self._make(self.leaves, tuple(new)))
 
     def cycle(self, pool: dict, new, refill):
         out = self._cycle(self.leaves, {k: pool[k] for k in ("f", "i", "b")}, tuple(new), refill)

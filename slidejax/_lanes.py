@@ -27,7 +27,7 @@ from ._planner import FORMULATIONS, outcome
 from ._residuals import to_start_frame, velocity_to_world
 from ._solvers import Broyden, ShootingState, given_jacobian, value_and_jacobian
 
-TRACES = {"lanes": 0}  # traces of `cycle` (one per compilation), read by the tests
+TRACES = {"lanes": 0}  # traces of `cycle_lanes` (one per compilation), read by the tests
 
 START, ITERATE, DONE = ROUNDS, ROUNDS + 1, ROUNDS + 2
 
@@ -240,10 +240,10 @@ def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, st
         return tuple(jnp.asarray(x) for x in (g, s, wv, wj, use, new_rows.astype(np.int32))), refill
 
     new, _ = inputs(np.arange(min(width, n)))
-    from ._lane_calls import LaneCalls
+    from ._lane_calls import LaneCalls  # here: it imports this module
 
-    compiled = LaneCalls(body, config, width, calls)
-    lanes = compiled.make(new)
+    compiled = LaneCalls(body, config, width, calls, new)
+    lanes = compiled.first
     phase = np.asarray(lanes["phase"])
     while True:
         finished = np.flatnonzero((phase == DONE) & (row_of >= 0))

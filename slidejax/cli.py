@@ -27,16 +27,20 @@ DEFAULT_CACHE = Path("~/.cache/slidejax/jax")
 METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton", "broyden_model")
 FORMULATION_CHOICES = ("event", "tpbv")
 AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_aot`)
-# batch keeps them too when continuous batching plans it (`_lanes.serves`, `_lane_calls`)
-LANE_METHODS = ("newton", "fd_newton", "broyden_model")
 
 
 def uses_aot(args) -> bool:
-    """Whether this run keeps whole executables (`_aot`) rather than JAX's persistent cache."""
+    """Whether this run keeps whole executables (`_aot`) rather than JAX's persistent cache:
+    the `AOT_COMMANDS`, and a `batch` that continuous batching plans (`_lane_calls`), under
+    the engine's own condition (`_engine.run_waves`: event form, one process, `_lanes.serves`)."""
     if args.command in AOT_COMMANDS:
         return True
-    lanes = args.command == "batch" and args.formulation == "event" and args.method in LANE_METHODS
-    return lanes and args.workers <= 1
+    if args.command != "batch" or args.formulation != "event" or args.workers > 1:
+        return False
+    from ._lanes import serves
+    from ._planner import METHODS
+
+    return serves(METHODS[args.method]())
 
 
 def configure_cache(command: str = "batch", aot: bool | None = None) -> str | None:
