@@ -14,7 +14,7 @@ import threading
 import jax
 import numpy as np
 
-from . import _lane_calls, _lanes, _warm
+from . import _lane_calls, _lane_host, _lanes, _warm
 from ._chunk import blank, solve_chunk
 from ._guess import ROUNDS
 from ._pool import in_threads, in_workers
@@ -149,7 +149,7 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
 
             def job(idx):
                 w = None if warm is None else (warm[0][idx], warm[1][idx])
-                _lanes.run_lanes(
+                _lane_host.run_lanes(
                     host_body, config, rows[idx], goals, starts, w, chunk, LANE_CALLS, done, run.stats, lock
                 )
 

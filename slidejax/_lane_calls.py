@@ -24,6 +24,8 @@ from ._planner import Plan
 PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
 _KINDS = (("f", jnp.float64), ("i", jnp.int64), ("b", jnp.bool_))
 _LOCK = threading.Lock()  # two threads asking at once compile once
+PACKED = ("f", "i", "b")  # a pool's packed lanes
+POOL_KEYS = PACKED + ("phase", "want")  # and what the host reads: phases, next evaluation's kind
 
 
 def _kind(dtype) -> str:
@@ -58,13 +60,17 @@ class LaneCalls:
     """The lanes' compiled calls for one body, configuration, width and number of simulations
     per cycle: `first`, the pool made from the refill inputs `new`, and `cycle(pool, new,
     refill) -> (plans, pool, steps)`. A pool is the packed dict, with its lanes' `phase`
-    under "phase"; `plans` a dict of `Plan` fields."""
+    under "phase" and whether their next evaluation is value only under "want"; `plans` a
+    dict of `Plan` fields. `value_only`: the cycle of a value pool (`_lanes.two_kinds`)."""
 
-    def __init__(self, body, config, width: int, calls: int, new):
+    def __init__(self, body, config, width: int, calls: int, new, value_only: bool = False):
         leaves, rebuild, identity = _aot.split(body)
         self.leaves = leaves
         new = tuple(new)
-        settings = (repr(config), identity, width, calls)
+        settings = (repr(config), identity, width, calls, value_only)
+
+        def wants(lanes):
+            return jax.vmap(lambda ln: _lanes.wants_value(config[0], ln))(lanes)
 
         def template(b):
             return jax.eval_shape(lambda: _lanes.make_lanes(b, new, config))
@@ -72,7 +78,7 @@ class LaneCalls:
         def make_fn():
             def fn(leaves, new):
                 lanes = _lanes.make_lanes(rebuild(leaves), new, config)
-                return {**_pack(lanes, width), "phase": lanes.phase}
+                return {**_pack(lanes, width), "phase": lanes.phase, "want": wants(lanes)}
 
             return fn
 
@@ -80,31 +86,32 @@ class LaneCalls:
             def fn(leaves, packed, new, refill):
                 b = rebuild(leaves)
                 lanes = _unpack(packed, template(b))
-                plans, lanes, steps = _lanes.cycle_lanes(b, lanes, new, refill, config, calls)
+                plans, lanes, steps, want = _lanes.cycle_lanes(b, lanes, new, refill, config, calls, value_only)
                 return {
                     **{f"plan_{k}": getattr(plans, k) for k in PLAN_FIELDS},
                     **_pack(lanes, width),
                     "phase": lanes.phase,
+                    "want": want,
                     "steps": steps,
                 }
 
             return fn
 
         with _LOCK:
-            pool_keys = ("f", "i", "b", "phase")
-            make = _aot.compiled("lanes_make", make_fn, (leaves, new), pool_keys, settings)
+            make = _aot.compiled("lanes_make", make_fn, (leaves, new), POOL_KEYS, settings[:-1])
             # the first pool is also the example that shapes (and keys) the cycle
             self.first = dict(make(leaves, new))
-            packed = {k: self.first[k] for k in ("f", "i", "b")}
-            keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + ("f", "i", "b", "phase", "steps")
+            packed = {k: self.first[k] for k in PACKED}
+            keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
             self._cycle = _aot.compiled(
                 "lanes_cycle", cycle_fn, (leaves, packed, new, np.zeros(width, bool)), keys, settings
             )
 
     def cycle(self, pool: dict, new, refill):
-        out = self._cycle(self.leaves, {k: pool[k] for k in ("f", "i", "b")}, tuple(new), refill)
+        """(plans after the cycle, the pool, ODE steps (calls, width))."""
+        out = self._cycle(self.leaves, {k: pool[k] for k in PACKED}, tuple(new), refill)
         plans = {k: out[f"plan_{k}"] for k in PLAN_FIELDS}
-        return plans, {k: out[k] for k in ("f", "i", "b", "phase")}, out["steps"]
+        return plans, {k: out[k] for k in POOL_KEYS}, out["steps"]
 
 
 def exact_jacobians(body, goals_local, velocities, config):

@@ -11,6 +11,11 @@ where `plan` lands from the same start.
 
 Phases of a lane: 0 .. ROUNDS - 1 the guess rounds; START Broyden's first evaluation (the
 "given" initial Jacobian: model or warm); ITERATE root-finder steps; DONE (or empty).
+
+A cycle is of one kind: it evaluates either the residual only or the residual and its
+Jacobian. For Broyden both are the same; Newton's lanes say which they want next
+(`wants_value`), and a cycle holds the lanes that want the other kind, unchanged, for the
+host (`_lane_host.py`) to move to a pool whose cycle serves them.
 """
 
 from __future__ import annotations
@@ -18,7 +23,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
@@ -59,6 +63,21 @@ def _given(method):
     return isinstance(method, Broyden) and method.initial_jacobian == "given"
 
 
+def two_kinds(method) -> bool:
+    """Whether `method`'s evaluations come in two costs: value only (guess rounds, Newton's
+    value trials) and value with a Jacobian (1 + n problems). Such lanes move between a
+    Jacobian pool and a value pool, so that a value evaluation costs one problem."""
+    return bool(method._fresh_jacobian)
+
+
+def wants_value(method, lane: Lane) -> Bool[Array, ""]:
+    """Whether the lane's next evaluation is value only (always False for one-kind methods)."""
+    if not two_kinds(method):
+        return jnp.asarray(False)
+    _, step, _ = method.propose(lane.y, lane.state)
+    return (lane.phase < START) | ((lane.phase == ITERATE) & method.value_trial(lane.state, step))
+
+
 def _config_parts(config):
     method, formulation, tol, max_iterations, settings = config
     return method, FORMULATIONS[formulation](settings), tol, int(max_iterations)
@@ -94,18 +113,26 @@ def fresh(body, goal, start, warm_v, warm_jac, use_warm, row, config) -> Lane:
     )
 
 
-def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
-    """One simulation for one lane, then its phase's update; returns (lane, ODE steps)."""
+def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, Int[Array, ""]]:
+    """One simulation for one lane, then its phase's update; returns (lane, ODE steps).
+    A value-only cycle (`value_only`) advances the lanes that want a value evaluation and
+    holds the rest; a Jacobian cycle the other way round (see `two_kinds`)."""
     method, residual, tol, max_iterations = _config_parts(config)
     scale = tol.pose_scale()
     args = (body, lane.goal_local, tol)
     phase = lane.phase
+    hold = wants_value(method, lane) != value_only
     in_rounds, starting, iterating = phase < START, phase == START, phase == ITERATE
     s_new, step, singular = method.propose(lane.y, lane.state)
     point = jnp.where(in_rounds, lane.guess, jnp.where(starting, lane.y, s_new))
-    point = jnp.where(phase == DONE, 0.0, point)  # an idle lane: at rest, no steps
-    f, aux, jac_eval, solves = method.evaluate(residual, point, args)
-    steps = jnp.where(phase == DONE, 0, aux.steps)
+    idle = (phase == DONE) | hold
+    point = jnp.where(idle, 0.0, point)  # an idle lane: at rest, no steps
+    if value_only:
+        f, aux, jac_eval, solves = method.evaluate_value(residual, point, args, lane.state)
+    else:
+        f, aux, jac_eval, solves = method.evaluate(residual, point, args)
+    fresh = jnp.asarray(method._fresh_jacobian and not value_only)
+    steps = jnp.where(idle, 0, aux.steps)
 
     # guess round: initial_guess's rescaling; the last round hands over to the solver
     k = jnp.clip(phase, 0, max(ROUNDS - 1, 0))
@@ -133,7 +160,7 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
 
     # an iteration: propose / evaluate / update / absorb, as `_Shooting.step`
     jac_new = method.update(lane.state, step, f, jac_eval)
-    y_it, state_it = method.absorb(lane.y, lane.state, s_new, singular, f, aux, jac_new, solves)
+    y_it, state_it = method.absorb(lane.y, lane.state, s_new, singular, f, aux, jac_new, solves, fresh)
 
     def pick(a, b, c):
         return jnp.where(in_rounds, a, jnp.where(starting, b, jnp.where(iterating, c, a)))
@@ -150,7 +177,7 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
     new_phase = jnp.where(
         in_rounds, after_rounds, jnp.where(solver_phase & ~running, DONE, jnp.where(starting, ITERATE, phase))
     )
-    lane = Lane(
+    moved = Lane(
         row=lane.row,
         phase=new_phase.astype(jnp.int32),
         goal=lane.goal,
@@ -169,6 +196,7 @@ def advance(body, lane: Lane, config) -> tuple[Lane, Int[Array, ""]]:
         num_steps=num_steps,
         running=jnp.where(solver_phase, running, lane.running),
     )
+    lane = jax.tree_util.tree_map(lambda a, b: jnp.where(hold, a, b), lane, moved)
     return lane, steps.astype(jnp.int32)
 
 
@@ -180,23 +208,24 @@ def finish(lane: Lane, config):
     return outcome(method, tol, lane.goal, lane.start, lane.y, velocity, lane.state, lane.guess_solves, steps)
 
 
-def cycle_lanes(body, lanes, new, refill, config, calls: int):
-    """Report every lane's Plan, refill the lanes marked `refill` with `new` goals, and
-    advance every lane by `calls` simulations. Returns (plans, lanes, steps (calls, L)).
-    Compiled by `_lane_calls.LaneCalls` (once per body shape and configuration)."""
+def cycle_lanes(body, lanes, new, refill, config, calls: int, value_only: bool = False):
+    """Refill the lanes marked `refill` with `new` goals, advance every lane by `calls`
+    simulations (value-only ones if `value_only`), and report every lane's Plan. Returns
+    (plans, lanes, steps (calls, L), wants value (L,)). Compiled by `_lane_calls.LaneCalls`
+    (once per body shape, configuration and kind of cycle)."""
     TRACES["lanes"] += 1
-    plans = jax.vmap(lambda ln: finish(ln, config))(lanes)
     made = make_lanes(body, new, config)
     lanes = jax.tree_util.tree_map(
         lambda a, b: jnp.where(jnp.reshape(refill, (-1,) + (1,) * (a.ndim - 1)), a, b), made, lanes
     )
 
     def one(lanes, _):
-        lanes, steps = jax.vmap(lambda ln: advance(body, ln, config))(lanes)
+        lanes, steps = jax.vmap(lambda ln: advance(body, ln, config, value_only))(lanes)
         return lanes, steps
 
     lanes, steps = jax.lax.scan(one, lanes, None, calls)
-    return plans, lanes, steps
+    plans = jax.vmap(lambda ln: finish(ln, config))(lanes)
+    return plans, lanes, steps, jax.vmap(lambda ln: wants_value(config[0], ln))(lanes)
 
 
 def make_lanes(body, new, config):
@@ -213,52 +242,3 @@ def jacobians_at(body, goals_local, velocities, config):
         return jac * tol.pose_scale()[:, None]
 
     return jax.vmap(one)(goals_local, velocities)
-
-
-def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, stats, lock):
-    """Plan `rows` (input indices) through `width` lanes; `on_done(rows, fields)` gets each
-    batch of finished rows (numpy Plan fields). `warm` = (velocities, Jacobians) per row of
-    `rows`, start frame, or None. `stats` (a dict or None) collects useful and executed ODE
-    steps (under `lock`)."""
-    n = rows.size
-    row_of = np.full(width, -1, np.int64)  # the input row each lane holds
-    cursor = [0]
-
-    def inputs(take):
-        new_rows = np.full(width, -1, np.int64)
-        pos = cursor[0] + np.arange(take.size)
-        new_rows[take] = rows[pos]
-        g, s = np.zeros((width, 3)), np.zeros((width, 3))
-        g[take], s[take] = goals[new_rows[take]], starts[new_rows[take]]
-        wv, wj, use = np.zeros((width, 3)), np.zeros((width, 3, 3)), np.zeros(width, bool)
-        if warm is not None:
-            wv[take], wj[take], use[take] = warm[0][pos], warm[1][pos], True
-        cursor[0] += take.size
-        refill = np.zeros(width, bool)
-        refill[take] = True
-        row_of[take] = new_rows[take]
-        return tuple(jnp.asarray(x) for x in (g, s, wv, wj, use, new_rows.astype(np.int32))), refill
-
-    new, _ = inputs(np.arange(min(width, n)))
-    from ._lane_calls import LaneCalls  # here: it imports this module
-
-    compiled = LaneCalls(body, config, width, calls, new)
-    lanes = compiled.first
-    phase = np.asarray(lanes["phase"])
-    while True:
-        finished = np.flatnonzero((phase == DONE) & (row_of >= 0))
-        if finished.size == 0 and cursor[0] >= n and np.all(phase == DONE):
-            return
-        free = np.flatnonzero(phase == DONE)
-        held = row_of[finished].copy()
-        row_of[finished] = -1
-        new, refill = inputs(free[: max(0, min(free.size, n - cursor[0]))])
-        plans, lanes, steps = compiled.cycle(lanes, new, refill)
-        if finished.size:
-            on_done(held, {k: np.asarray(v)[finished] for k, v in plans.items()})
-        phase = np.asarray(lanes["phase"])
-        if stats is not None:
-            st = np.asarray(steps)
-            with lock:
-                stats["useful_steps"] += int(st.sum())
-                stats["executed_steps"] += int(width * st.max(axis=1).sum())

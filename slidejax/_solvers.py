@@ -51,6 +51,8 @@ class ShootingState(eqx.Module):
     iterates: Float[Array, "k n"]  # the accepted iterate after each iteration
     steps: Int[Array, " k"]  # ODE steps of each iteration's evaluation (-1: unused)
     aux: Any  # the accepted iterate's auxiliary output (a `Shot` or `ok`)
+    fresh: Bool[Array, ""]  # `jac` was evaluated at the current iterate (not carried over)
+    curvature: Float[Array, ""]  # max |f| after the last full Newton step over its |step|^2 (inf: none)
 
 
 def _ok(aux):
@@ -115,6 +117,7 @@ class _Shooting(optx.AbstractRootFinder):
     fd_step: float = 3e-5
     _secant = False  # keep the Jacobian a rejected trial brings (a secant update is valid anyway)
     _lazy_start = False  # evaluate the start inside the first `step` (see `init`)
+    _fresh_jacobian = False  # `evaluate` returns the Jacobian at its point (not an update)
 
     def _start(self, fn, s, args, options):
         """(residual, aux, Jacobian, solves) at the starting point, for eager starts."""
@@ -128,9 +131,19 @@ class _Shooting(optx.AbstractRootFinder):
         """The Jacobian after a trial: the evaluated one (Newton) or a secant update."""
         return jac_new
 
+    def value_trial(self, state, step):
+        """Whether the trial at the end of `step` evaluates the residual only (`Newton`)."""
+        return jnp.asarray(False)
+
+    def evaluate_value(self, fn, s, args, state):
+        """The residual only: (residual, aux, the state's Jacobian kept, 1 problem)."""
+        f, aux = fn(s, args)
+        return f, aux, state.jac, 1
+
     def _trial(self, fn, s_new, args, state, step):
+        """(residual, aux, Jacobian, problems solved, whether the Jacobian is s_new's own)."""
         f, aux, jac, solves = self.evaluate(fn, s_new, args)
-        return f, aux, self.update(state, step, f, jac), solves
+        return f, aux, self.update(state, step, f, jac), solves, jnp.asarray(self._fresh_jacobian)
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         k = int(options.get("history", 1))
@@ -157,6 +170,8 @@ class _Shooting(optx.AbstractRootFinder):
             ode_solves=jnp.asarray(0, jnp.int32),
             code=jnp.asarray(PlanStatus.CONVERGED, jnp.int32),
             done=jnp.asarray(False),
+            fresh=jnp.asarray(False),
+            curvature=jnp.asarray(jnp.inf, f_struct.dtype),
         )
 
     def started(self, y, f, aux, jac, solves, k):
@@ -177,6 +192,8 @@ class _Shooting(optx.AbstractRootFinder):
             ode_solves=jnp.asarray(solves, jnp.int32),
             code=code.astype(jnp.int32),
             done=bad,
+            fresh=jnp.asarray(False),  # eager starts are Broyden's, which takes no value trials
+            curvature=jnp.asarray(jnp.inf, f.dtype),
         )
 
     def propose(self, y, state):
@@ -193,8 +210,9 @@ class _Shooting(optx.AbstractRootFinder):
         y_out, new_state = self.absorb(y, state, s_new, singular, *evaluated)
         return y_out, new_state, new_state.aux
 
-    def absorb(self, y, state, s_new, singular, f_new, aux_new, jac_new, solves):
-        """Accept or reject the evaluated trial s_new: (iterate, state)."""
+    def absorb(self, y, state, s_new, singular, f_new, aux_new, jac_new, solves, fresh):
+        """Accept or reject the evaluated trial s_new: (iterate, state). `fresh`: `jac_new`
+        was evaluated at s_new (Newton, FD Newton), not carried over or secant-updated."""
         ok_new = _ok(aux_new)
         usable = ok_new & _finite(f_new) & _finite(jac_new)
         first = state.count < 0  # the lazy start's evaluation of the starting point
@@ -221,6 +239,11 @@ class _Shooting(optx.AbstractRootFinder):
         code = jnp.where(~_finite(s_new) & ~singular, PlanStatus.NONFINITE, code)
         code = jnp.where(first & ~usable, PlanStatus.SIMULATION_FAILED, code)
         f_out = jnp.where(accept, f_new, state.f)
+        # A full step from the Jacobian at y leaves the quadratic remainder f(y + s) ~ M |s|^2:
+        # its estimate M predicts whether the next full step will land (`Newton.value_trial`).
+        full_step = state.fresh & (state.step_length == 1.0) & ~first
+        s2 = jnp.sum((s_new - y) ** 2)
+        measured = jnp.where(full_step & (s2 > 0), optx.max_norm(f_new) / jnp.where(s2 > 0, s2, 1.0), jnp.inf)
         count = state.count + 1
         new_state = ShootingState(
             count=count,
@@ -235,6 +258,8 @@ class _Shooting(optx.AbstractRootFinder):
             ode_solves=state.ode_solves + solves,
             code=code.astype(jnp.int32),
             done=singular | stalled | (code == PlanStatus.NONFINITE) | (first & ~usable),
+            fresh=jnp.where(accept, fresh, state.fresh),
+            curvature=jnp.where(accept, measured, state.curvature),
         )
         return y_out, new_state
 
@@ -263,13 +288,47 @@ class Newton(_Shooting):
 
     Its first step evaluates the starting point, so `optx.root_find(..., max_steps=k)` takes
     k - 1 Newton steps (`plan` counts only those as iterations).
+
+    **Value trials.** The Jacobian at the point where Newton converges is never used for a
+    step, yet it costs n of its 1 + n problems. After a full step from an exact Jacobian the
+    new residual is the quadratic remainder, f(y + s) ~ M |s|^2, which estimates M; when the
+    next full step's prediction M |s|^2 is at most `value_margin` x `atol`, that trial
+    evaluates the residual only (1 problem) and keeps the last exact Jacobian. If it lands,
+    that simulation is the landing check; if not, the next step is a chord step from the
+    kept Jacobian and the trial after it is evaluated in full again. `Plan.jacobian` is then
+    the exact Jacobian one (converged) step before the answer. Under `jax.vmap` a per-row
+    choice runs both branches (`lax.cond` becomes a select), so vmapped code should pass
+    `value_trials=False`; `plan_batch` gives value trials lanes of their own (`_lanes.py`).
     """
 
+    value_trials: bool = eqx.field(static=True, default=True)
+    value_margin: float = 1.0
     _lazy_start = True
+    _fresh_jacobian = True
 
     def evaluate(self, fn, s, args):
         f, aux, jac = value_and_jacobian(fn, s, args)
         return f, aux, jac, 1 + s.shape[0]
+
+    def value_trial(self, state, step):
+        if not self.value_trials:
+            return jnp.asarray(False)
+        predicted = state.curvature * jnp.sum(step**2)
+        return state.fresh & (state.step_length == 1.0) & (predicted <= self.value_margin * self.atol)
+
+    def _trial(self, fn, s_new, args, state, step):
+        if not self.value_trials:
+            return super()._trial(fn, s_new, args, state, step)
+
+        def by_value():
+            f, aux, jac, solves = self.evaluate_value(fn, s_new, args, state)
+            return f, aux, jac, jnp.asarray(solves, jnp.int32), jnp.asarray(False)
+
+        def in_full():
+            f, aux, jac, solves = self.evaluate(fn, s_new, args)
+            return f, aux, jac, jnp.asarray(solves, jnp.int32), jnp.asarray(True)
+
+        return jax.lax.cond(self.value_trial(state, step), by_value, in_full)
 
 
 class FDNewton(_Shooting):
@@ -277,6 +336,7 @@ class FDNewton(_Shooting):
     `Newton`, its first step evaluates the starting point."""
 
     _lazy_start = True
+    _fresh_jacobian = True
 
     def evaluate(self, fn, s, args):
         f, aux, jac = value_and_fd_jacobian(fn, s, args, self.fd_step)

@@ -12,6 +12,7 @@ import pytest
 
 import slidejax as sj
 from slidejax import _batch, _lanes, _pool, _warm
+from slidejax._guess import ROUNDS
 
 NAN = np.nan
 # Row 3 has a NaN goal and row 5 an infinite start; they are never planned, and the good
@@ -39,9 +40,9 @@ SETTINGS = _batch.BATCH_SETTINGS  # plan_batch's default ODE settings
 METHOD = _batch.BATCH_METHOD
 
 
-def single(body, goal, start=(0.0, 0.0, 0.0), **kw):
+def single(body, goal, start=(0.0, 0.0, 0.0), method=METHOD, **kw):
     """`plan` with plan_batch's defaults."""
-    return sj.plan(body, goal, start, METHOD, settings=SETTINGS, **kw)
+    return sj.plan(body, goal, start, method, settings=SETTINGS, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +74,26 @@ def test_rows_equal_single_plans(triangle, batch, i):
     one = single(triangle, GOALS[i], STARTS[i])
     assert bool(one.converged)
     assert_same_plan(row(batch[0], i), one)
+
+
+def test_newton_rows_equal_single_plans_through_both_pools(triangle):
+    """Newton's lanes move between a Jacobian pool (2 lanes) and a value pool (1 lane) for
+    their guess rounds and value trials, waiting held when the other pool is full; every
+    row is still `plan`'s, counts included."""
+    good = [0, 1, 2, 4, 6]
+    out = sj.plan_batch(triangle, GOALS[good], STARTS[good], method="newton", chunk_size=2, threads=1)
+    by_value = 0
+    for k, i in enumerate(good):
+        one = single(triangle, GOALS[i], STARTS[i], method="newton")
+        assert bool(one.converged)
+        # the iterates before convergence, where the Newton step amplifies rounding, to 1e-9
+        assert_same_plan(row(out, k), one, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(out.velocity)[k], one.velocity, rtol=0, atol=1e-10)
+        # ROUNDS guess rounds (1 problem each), then iterations + 1 evaluations: 1 + 3
+        # problems in full, 1 by value
+        full_cost = ROUNDS + 4 * (int(one.iterations) + 1)
+        by_value += (full_cost - int(one.ode_solves)) // 3
+    assert by_value > 0
 
 
 def test_nonfinite_rows_are_marked(batch):

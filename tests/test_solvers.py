@@ -86,7 +86,40 @@ def test_initial_value_problems_are_counted_per_iteration(name):
     _, _, state = _solve_toy("quadratic", name, (1.2, 2.1))
     k, n = int(state.count), 2
     per_iteration = 1 if name.startswith("broyden") else 1 + n
-    assert int(state.ode_solves) == (1 + n) + per_iteration * k
+    # Newton's last trial, predicted to land, evaluates the residual only (a value trial)
+    last = 1 - per_iteration if name == "newton" else 0
+    assert int(state.ode_solves) == (1 + n) + per_iteration * k + last
+
+
+def _newton_toy(y0, **fields):
+    solver = sj.Newton(**fields)
+    return jax.jit(lambda y: _root_find(_with_ok(quadratic), solver, y))(jnp.asarray(y0, dtype=float))
+
+
+def test_newton_value_trial_lands_where_full_newton_does_and_keeps_the_last_exact_jacobian():
+    y, result, state = _newton_toy((1.2, 2.1))
+    y_full, result_full, state_full = _newton_toy((1.2, 2.1), value_trials=False)
+    assert result == result_full == optx.RESULTS.successful
+    np.testing.assert_allclose(y, y_full, rtol=0, atol=1e-12)
+    k = int(state.count)
+    assert int(state_full.count) == k
+    assert int(state_full.ode_solves) - int(state.ode_solves) == 2  # one trial: 1 problem, not 3
+    assert not bool(state.fresh)
+    # the kept Jacobian is the exact one at the iterate before the answer
+    before = np.asarray(state.iterates)[k - 1]
+    np.testing.assert_allclose(state.jac, jax.jacfwd(quadratic)(jnp.asarray(before)), rtol=1e-12)
+
+
+def test_newton_recovers_when_a_value_trial_does_not_land():
+    """With every predicted trial taken by value (huge margin), a trial that misses is
+    followed by a chord step from the kept Jacobian, then full Newton again."""
+    y, result, state = _newton_toy((1.2, 2.9), value_margin=1e12)
+    assert result == optx.RESULTS.successful
+    np.testing.assert_allclose(y, [1.0, 2.0], atol=1e-9)
+    k, n = int(state.count), 2
+    full = (int(state.ode_solves) - k - 1) // n  # each evaluation: 1 + n in full, 1 by value
+    assert 0 < k + 1 - full  # some trials were by value
+    assert k + 1 - full >= 2  # ... and one of them missed (the last one always lands)
 
 
 def test_history_records_the_accepted_residual_norms():
@@ -141,9 +174,9 @@ def test_broyden_update_satisfies_the_secant_condition():
         state = sj.Broyden().init(fn, s, None, {}, None, None, frozenset())
         return state.f, sj.Broyden()._trial(fn, s + step, None, state, step)
 
-    f_old, (f_new, _, jac, solves) = update(s, step)
+    f_old, (f_new, _, jac, solves, fresh) = update(s, step)
     np.testing.assert_allclose(jac @ step, f_new - f_old, rtol=1e-12)
-    assert solves == 1
+    assert solves == 1 and not bool(fresh)  # a secant update, not a Jacobian evaluated at s + step
 
 
 def test_finite_difference_jacobian_matches_the_exact_one():
