@@ -86,7 +86,8 @@ class LaneCalls:
             def fn(leaves, packed, new, refill):
                 b = rebuild(leaves)
                 lanes = _unpack(packed, template(b))
-                plans, lanes, steps, want = _lanes.cycle_lanes(b, lanes, new, refill, config, calls, value_only)
+                out = _lanes.cycle_lanes(b, lanes, new, refill, config, calls, value_only)
+                plans, lanes, steps, want = out
                 return {
                     **{f"plan_{k}": getattr(plans, k) for k in PLAN_FIELDS},
                     **_pack(lanes, width),

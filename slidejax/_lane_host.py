@@ -37,7 +37,7 @@ class _Pool:
     def active(self):
         return (self.row >= 0) & (self.arrays["phase"] != DONE)
 
-    def move_to(self, other: "_Pool", src, dst):
+    def move_to(self, other: _Pool, src, dst):
         """Move the lanes at slots `src` into the free slots `dst` of `other`."""
         for k, a in self.arrays.items():
             other.arrays[k][dst] = a[src]
@@ -46,7 +46,7 @@ class _Pool:
         for k, a in self.arrays.items():
             a[src] = self.empty[k]
 
-    def swap(self, other: "_Pool", mine, theirs):
+    def swap(self, other: _Pool, mine, theirs):
         for k, a in self.arrays.items():
             a[mine], other.arrays[k][theirs] = other.arrays[k][theirs], a[mine].copy()
         self.row[mine], other.row[theirs] = other.row[theirs], self.row[mine].copy()
