@@ -186,7 +186,7 @@ def switch(results, lines):
         rule = b.friction
         ref_rule = sj.CentredRule(along=48, radial=48, switch=1e9, smooth_switch=1e9)
         at = rule.smooth_switch if smooth else rule.switch
-        dists = [1.25, 1.5, 2.0, 3.0, 5.0, 8.0, 12.0, 24.0] if not smooth else [1.25, 1.5, 1.75, 2.0, 2.5, 3.0]
+        dists = [1.25, 1.5, 2.0, 3.0, 5.0, 8.0, 12.0] if not smooth else [1.25, 1.5, 1.75, 2.0, 2.5, 3.0]
         ang = np.linspace(0, 2 * np.pi, 13)[:-1]
         fan_rule = sj.CentredRule(switch=1e9, smooth_switch=1e9)
         exact = body("pentagon", False, sj.EdgeIntegrals(switch=1e9))

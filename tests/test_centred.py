@@ -64,7 +64,7 @@ def centres(body, rng, n=12):
         "on-edge": edges[k, 0] + s * d,
         "vertex": edges[:, 0],
         "outside": rng.uniform(1.0, 6.0, (n, 1)) * r * ring,
-        "beyond-switch": rng.uniform(20.5, 40.0, (n, 1)) * r * ring,
+        "beyond-switch": rng.uniform(8.5, 40.0, (n, 1)) * r * ring,
     }
 
 
@@ -140,7 +140,7 @@ def test_matches_adaptive_polar_reference(kind, tol, friction_rows):
 
 def test_switch_is_continuous(friction_rows):
     """Across |c| = switch radii the fan and the body-fixed cloud agree (the jump, measured in
-    benchmarks/friction_accuracy.py, is ~1e-12 for constant pieces and ~1e-11 for the smooth rho)."""
+    benchmarks/friction_accuracy.py, is ~1e-13 for constant pieces and ~1e-11 for the smooth rho)."""
     for kind, tol in (("triangle", 1e-11), ("smooth", 1e-9)):
         body = make(kind)
         rule = body.friction

@@ -76,21 +76,18 @@ class CentredRule(AbstractFriction):
       a density function needs ever more radial points; the cloud's error instead falls
       with |c|. Where they cross (benchmarks/friction_accuracy.py) both are ~1e-12.
     - `far_order`, `far_subdivisions`: the body-fixed collapsed-Gauss cloud used beyond
-      the switch for constant pieces. Its error falls with |c| while the fan's slowly grows,
-      and the fan costs the same wherever the switch is (under `vmap` both are evaluated at
-      every step), so a far switch with a small cloud is cheapest: at 20 radii order 4 is
-      within 4e-12 of the closed form for the paper's triangle and pentagon, the fan within
-      3e-12, the jump 1.5e-12 (order 4 at 8 radii: 7e-10; order 5: 2e-12 from 8 radii, with
-      56 % more nodes and 6 % slower batch planning of the pentagon).
+      the switch for constant pieces. Order 5 is within 2e-12 of the closed form from 8
+      radii on for the paper's triangle and pentagon (order 4: 7e-10; 6: 1e-13, with 44 %
+      more nodes), and the cloud is evaluated at every step, near or far.
     - `smooth_far_order`, `smooth_far_subdivisions`: the cloud for a density function,
       beyond `smooth_switch`.
     """
 
     along: int = 20
     radial: int = 10
-    switch: float = 20.0
+    switch: float = 8.0
     smooth_switch: float = 2.0
-    far_order: int = 4
+    far_order: int = 5
     far_subdivisions: int = 1
     smooth_far_order: int = 6
     smooth_far_subdivisions: int = 2
