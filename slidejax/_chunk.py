@@ -16,6 +16,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from ._planner import Plan, _plan
+from ._solvers import for_vmap
 
 # Counts traces of the chunk function (a trace happens once per compilation); tests read it
 # to check that one chunk size serves every batch length.
@@ -26,6 +27,7 @@ FIELDS = tuple(Plan.__dataclass_fields__)
 @eqx.filter_jit
 def _plan_chunk(body, goals, starts, warm, method, formulation, tol, max_iterations, settings, body_batched):
     TRACES["chunk"] += 1
+    method = for_vmap(method)  # no per-row lax.cond: under vmap it would run both branches
 
     def one(b, goal, start, v, jac):
         return _plan(

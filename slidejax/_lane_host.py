@@ -18,7 +18,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._lane_calls import PACKED, LaneCalls
+from ._lane_calls import POOL_KEYS, LaneCalls
 from ._lanes import DONE, two_kinds
 
 
@@ -32,7 +32,7 @@ class _Pool:
         self.empty = None  # the packed lane of an empty slot, to vacate slots with
 
     def take(self, pool: dict):
-        self.arrays = {k: np.array(pool[k]) for k in PACKED + ("phase", "want")}
+        self.arrays = {k: np.array(pool[k]) for k in POOL_KEYS}
 
     def active(self):
         return (self.row >= 0) & (self.arrays["phase"] != DONE)

@@ -70,11 +70,13 @@ def two_kinds(method) -> bool:
     return bool(method._fresh_jacobian)
 
 
-def wants_value(method, lane: Lane) -> Bool[Array, ""]:
-    """Whether the lane's next evaluation is value only (always False for one-kind methods)."""
+def wants_value(method, lane: Lane, step=None) -> Bool[Array, ""]:
+    """Whether the lane's next evaluation is value only (always False for one-kind methods);
+    `step`: the solver's proposed step from the lane, if already computed."""
     if not two_kinds(method):
         return jnp.asarray(False)
-    _, step, _ = method.propose(lane.y, lane.state)
+    if step is None:
+        _, step, _ = method.propose(lane.y, lane.state)
     return (lane.phase < START) | ((lane.phase == ITERATE) & method.value_trial(lane.state, step))
 
 
@@ -121,9 +123,9 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     scale = tol.pose_scale()
     args = (body, lane.goal_local, tol)
     phase = lane.phase
-    hold = wants_value(method, lane) != value_only
     in_rounds, starting, iterating = phase < START, phase == START, phase == ITERATE
     s_new, step, singular = method.propose(lane.y, lane.state)
+    hold = wants_value(method, lane, step) != value_only
     point = jnp.where(in_rounds, lane.guess, jnp.where(starting, lane.y, s_new))
     idle = (phase == DONE) | hold
     point = jnp.where(idle, 0.0, point)  # an idle lane: at rest, no steps

@@ -54,8 +54,8 @@ class Plan(eqx.Module):
     iteration, start frame), NaN past the last iteration; `jacobian`, the root finder's
     last Jacobian of the final pose (and for tpbv the speed) in the unknowns, start frame
     (exact for Newton, at its last full evaluation: one converged step before the answer
-    when the last trial was a value trial; the secant estimate for Broyden); `steps`, the ODE steps of each
-    guess round and then of each iteration's evaluation (-1 past the last).
+    when the last trial was a value trial; the secant estimate for Broyden); `steps`, the
+    ODE steps of each guess round and then of each iteration's evaluation (-1 past the last).
 
     The landing check is the simulation of the returned velocity that the root finder ran
     last (moved from the origin onto the start pose, the motion being invariant under rigid

@@ -8,7 +8,8 @@ simulation behind it ended cleanly.
 Every iteration evaluates the residual at exactly one trial point, so the cost per
 iteration is fixed (good under `vmap`, where a batch runs in lock-step):
 - `Newton`: residual and exact Jacobian there (1 + n initial-value problems, the Jacobian
-  by n forward-mode JVP columns through the diffrax solve);
+  by n forward-mode JVP columns through the diffrax solve), or the residual only (1) for
+  a trial predicted to land (a value trial);
 - `FDNewton`: residual and a forward-difference Jacobian there (1 + n, eqs. 22-28);
 - `Broyden`: residual only (1), the Jacobian updated by eq. (34).
 The residual's auxiliary output is either a bool `ok` or a `Shot` (`_residuals.py`); the
@@ -20,12 +21,13 @@ finite trial, as the paper's algorithms do. A singular Jacobian, a non-finite it
 step length below `min_step` (no decrease found: a stall) stops the solver, and `terminate`
 then returns an optimistix failure (`singular`, `nonfinite`, `nonlinear_divergence`), so
 that `throw=True` raises and `sol.result` tells. `Newton` and `FDNewton` spend their first
-step evaluating the starting point (their `init` evaluates nothing): the residual and
-Jacobian evaluation is then compiled once, not twice.
+step evaluating the starting point (their `init` evaluates nothing), so the evaluation is
+compiled once, not twice.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import equinox as eqx
@@ -289,16 +291,13 @@ class Newton(_Shooting):
     Its first step evaluates the starting point, so `optx.root_find(..., max_steps=k)` takes
     k - 1 Newton steps (`plan` counts only those as iterations).
 
-    **Value trials.** The Jacobian at the point where Newton converges is never used for a
-    step, yet it costs n of its 1 + n problems. After a full step from an exact Jacobian the
-    new residual is the quadratic remainder, f(y + s) ~ M |s|^2, which estimates M; when the
-    next full step's prediction M |s|^2 is at most `value_margin` x `atol`, that trial
-    evaluates the residual only (1 problem) and keeps the last exact Jacobian. If it lands,
-    that simulation is the landing check; if not, the next step is a chord step from the
-    kept Jacobian and the trial after it is evaluated in full again. `Plan.jacobian` is then
-    the exact Jacobian one (converged) step before the answer. Under `jax.vmap` a per-row
-    choice runs both branches (`lax.cond` becomes a select), so vmapped code should pass
-    `value_trials=False`; `plan_batch` gives value trials lanes of their own (`_lanes.py`).
+    **Value trials.** The Jacobian where Newton converges is never used, yet it costs n of
+    the 1 + n problems. A full step from an exact Jacobian leaves f(y + s) ~ M |s|^2, which
+    estimates M; a next trial predicted (M |s|^2 <= `value_margin` x `atol`) to land
+    evaluates the residual only (1 problem), keeping the last exact Jacobian. If it misses,
+    a chord step from that Jacobian follows, then full evaluations again. Under `jax.vmap`
+    the per-row `lax.cond` runs both branches, so vmapped code runs `for_vmap(method)`;
+    `plan_batch`'s lanes give value trials a pool of their own (`_lane_host.py`).
     """
 
     value_trials: bool = eqx.field(static=True, default=True)
@@ -320,15 +319,17 @@ class Newton(_Shooting):
         if not self.value_trials:
             return super()._trial(fn, s_new, args, state, step)
 
-        def by_value():
-            f, aux, jac, solves = self.evaluate_value(fn, s_new, args, state)
-            return f, aux, jac, jnp.asarray(solves, jnp.int32), jnp.asarray(False)
+        def trial(by_value: bool):
+            out = self.evaluate_value(fn, s_new, args, state) if by_value else self.evaluate(fn, s_new, args)
+            return *out[:3], jnp.asarray(out[3], jnp.int32), jnp.asarray(not by_value)  # f, aux, J, solves
 
-        def in_full():
-            f, aux, jac, solves = self.evaluate(fn, s_new, args)
-            return f, aux, jac, jnp.asarray(solves, jnp.int32), jnp.asarray(True)
+        return jax.lax.cond(self.value_trial(state, step), lambda: trial(True), lambda: trial(False))
 
-        return jax.lax.cond(self.value_trial(state, step), by_value, in_full)
+
+def for_vmap(method):
+    """`method` as vmapped code should run it: Newton without value trials (see `Newton`)."""
+    vmapped_newton = isinstance(method, Newton) and method.value_trials
+    return dataclasses.replace(method, value_trials=False) if vmapped_newton else method
 
 
 class FDNewton(_Shooting):

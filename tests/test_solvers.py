@@ -272,3 +272,12 @@ def test_given_jacobian_takes_the_secant_pairs_and_is_required():
         sj.Broyden(initial_jacobian="given").init(
             fn, jnp.array([1.2, 2.1]), None, {}, None, None, frozenset()
         )
+
+
+def test_vmapped_code_runs_newton_without_value_trials():
+    """Under vmap a per-row lax.cond runs both branches: the chunked batch path drops them."""
+    from slidejax._solvers import for_vmap
+
+    assert for_vmap(sj.Newton(value_margin=3.0)) == sj.Newton(value_trials=False, value_margin=3.0)
+    broyden = sj.Broyden()
+    assert for_vmap(broyden) is broyden
