@@ -1,10 +1,11 @@
 """The batch engine: waves of warm-started chunks, run side by side, reassembled in order.
 
 `run_waves` takes validated numpy inputs from `plan_batch` and returns every row's `Plan`
-fields. It decides which rows go in which wave (`_warm.py`), sorts a wave's rows by their
-expected cost so that the lanes of a chunk finish together, pads and cuts chunks
-(`_chunk.py`), runs them (`_pool.py`), retries warm-started rows that failed, reports
-finished input ranges in order, and counts lane utilisation.
+fields. It decides which rows go in which wave (`_warm.py`), orders a wave's rows by their
+expected cost so that the rows of a chunk, or the lanes of a cycle, finish together
+(`_cost.py`), pads and cuts chunks (`_chunk.py`), runs them (`_pool.py`), retries
+warm-started rows that failed, reports finished input ranges in order, and counts lane
+utilisation.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import threading
 import jax
 import numpy as np
 
-from . import _lane_calls, _lane_host, _lanes, _warm
+from . import _cost, _lane_calls, _lane_host, _lanes, _warm
 from ._chunk import blank, solve_chunk
 from ._guess import ROUNDS
 from ._pool import in_threads, in_workers
@@ -88,6 +89,13 @@ def _warm_inputs(run, rows, solved, goals_local, starts, length):
     v, jac = _warm.predict(goals_local[rows], goals_local[near], v_anchor, out["jacobian"][near])
     cost = np.sum(np.maximum(out["steps"][near], 0), axis=1)
     return (v, jac), cost
+
+
+def _fit_cost(run, solved, goals_local):
+    """`_cost.fit` on the converged rows solved so far (None before any)."""
+    anchors = solved[np.asarray(run.out["converged"])[solved]]
+    steps = _cost.steps_per_simulation(run.out["steps"][anchors], ROUNDS)
+    return _cost.fit(goals_local[anchors], steps)
 
 
 def _chunks(rows, chunk, goals, starts, host_body, batched, warm):
@@ -170,12 +178,16 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
 
     solved = np.zeros(0, np.int64)
     for k, rows in enumerate(schedule):
-        warm = None
+        warm = order = None
         if k > 0:
             warm, cost = _warm_inputs(run, rows, solved, goals_local, starts, plan_waves[2])
-            if warm is not None:
-                order = np.argsort(cost, kind="stable")  # similar lanes share a chunk
-                rows, warm = rows[order], (warm[0][order], warm[1][order])
+            if warm is not None and not lanes:
+                order = np.argsort(cost, kind="stable")  # similar rows share a chunk
+        if lanes:  # similar lanes share a cycle, the longest first
+            order = _cost.entry_order(goals_local[rows], _fit_cost(run, solved, goals_local))
+        if order is not None:
+            rows = rows[order]
+            warm = None if warm is None else (warm[0][order], warm[1][order])
         execute(rows, warm)
         if warm is not None:
             failed = rows[~run.out["converged"][rows]]
