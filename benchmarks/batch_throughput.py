@@ -159,6 +159,13 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     return rows, extra
 
 
+def _thread_speedups(rows, name):
+    """Two-core speed-up of the default setup, the same run: "N: x" for each N with both rows."""
+    rate = {(r["setup"], r["n"]): r["plans_per_s"] for r in rows if r["body"] == name}
+    ns = sorted(n for s, n in rate if s == "default, 1 thread" and ("default", n) in rate)
+    return ", ".join(f"{n}: {rate['default', n] / rate['default, 1 thread', n]:.2f}x" for n in ns) or "-"
+
+
 def markdown(result):
     lines = [
         "# plan_batch throughput, default body and arguments",
@@ -183,15 +190,15 @@ def markdown(result):
     lines += [
         "",
         "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
-        "| SciPy converged |",
+        "| SciPy converged | cores / 1 thread, by N |",
     ]
-    lines += ["|---|---|---:|---:|---:|---:|---:|"]
+    lines += ["|---|---|---:|---:|---:|---:|---:|---|"]
     for name, ex in result["bodies"].items():
         sp = ex["scipy"]
         lines.append(
             f"| {name} | {ex['friction']} | {ex['first_call_s']:.1f} | {ex['independent_max_error']:.2e} "
             f"({ex['independent_k']}) | {sp['plans_per_s']:.2f} ({sp['n']} goals) | {sp['ivps']:.1f} | "
-            f"{100 * sp['converged']:.0f} % |"
+            f"{100 * sp['converged']:.0f} % | {_thread_speedups(result['rows'], name)} |"
         )
     lines += ["", f"Total benchmark time {result['total_s']:.0f} s."]
     return "\n".join(lines) + "\n"
