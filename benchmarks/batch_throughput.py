@@ -7,7 +7,8 @@ g 9.8, the default friction rule). Goals: distance 0.3-3 m in any direction, rot
 - `default`: `plan_batch(body, goals)`: Broyden from the model / a neighbour's Jacobian,
   rtol 2e-8 with the slide-to-rest step control and landing-weighted errors, warm-started
   waves, continuous batching, threads = the CPU cores;
-- `default, 1 thread`: the same on one thread (the two-core speed-up);
+- `default, 1 thread`: the same on one thread; the two-core speed-up is from this run and a
+  run on all cores right after it;
 - `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults;
 - `plain PID rtol 1e-7` (largest N only): the defaults but diffrax's plain `PIDController`
   at rtol 1e-7, the batch's step control before `_stop_step` (the same engine otherwise).
@@ -132,10 +133,15 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     rows.append(dict(body=name, **row))
     log(f"  plain PID rtol 1e-7 N={n}: {row['plans_per_s']:.0f} plans/s")
     others = [s for s in sizes if 1000 <= s <= others_max]
+    extra["thread_pairs"] = {}
     for n in others:
         _, row = run(body, goals[:n], "default, 1 thread", threads=1)
         rows.append(dict(body=name, **row))
-        log(f"  1 thread N={n}: {row['plans_per_s']:.0f} plans/s")
+        # the two-core speed-up from a pair of runs back to back, so that the machine's load
+        # drifts as little as possible between them
+        _, both = run(body, goals[:n], "default")
+        extra["thread_pairs"][str(n)] = dict(cores=both["plans_per_s"], one=row["plans_per_s"])
+        log(f"  1 thread N={n}: {row['plans_per_s']:.0f} plans/s, then cores {both['plans_per_s']:.0f}")
     sj.plan_batch(body, goals[:600], method="newton")
     for n in others:
         _, row = run(body, goals[:n], "newton", method="newton")
@@ -159,11 +165,14 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     return rows, extra
 
 
-def _thread_speedups(rows, name):
-    """Two-core speed-up of the default setup, the same run: "N: x" for each N with both rows."""
-    rate = {(r["setup"], r["n"]): r["plans_per_s"] for r in rows if r["body"] == name}
-    ns = sorted(n for s, n in rate if s == "default, 1 thread" and ("default", n) in rate)
-    return ", ".join(f"{n}: {rate['default', n] / rate['default, 1 thread', n]:.2f}x" for n in ns) or "-"
+def _thread_speedups(pairs):
+    """Two-core speed-up of the default setup from back-to-back runs: "N: x (cores / one)"."""
+    return (
+        ", ".join(
+            f"{n}: {p['cores'] / p['one']:.2f}x ({p['cores']:.0f} / {p['one']:.0f})" for n, p in pairs.items()
+        )
+        or "-"
+    )
 
 
 def markdown(result):
@@ -190,7 +199,7 @@ def markdown(result):
     lines += [
         "",
         "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
-        "| SciPy converged | cores / 1 thread, by N |",
+        "| SciPy converged | cores / 1 thread, back to back, by N |",
     ]
     lines += ["|---|---|---:|---:|---:|---:|---:|---|"]
     for name, ex in result["bodies"].items():
@@ -198,7 +207,7 @@ def markdown(result):
         lines.append(
             f"| {name} | {ex['friction']} | {ex['first_call_s']:.1f} | {ex['independent_max_error']:.2e} "
             f"({ex['independent_k']}) | {sp['plans_per_s']:.2f} ({sp['n']} goals) | {sp['ivps']:.1f} | "
-            f"{100 * sp['converged']:.0f} % | {_thread_speedups(result['rows'], name)} |"
+            f"{100 * sp['converged']:.0f} % | {_thread_speedups(ex.get('thread_pairs', {}))} |"
         )
     lines += ["", f"Total benchmark time {result['total_s']:.0f} s."]
     return "\n".join(lines) + "\n"
