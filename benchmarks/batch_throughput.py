@@ -7,8 +7,9 @@ g 9.8, the default friction rule). Goals: distance 0.3-3 m in any direction, rot
 - `default`: `plan_batch(body, goals)`: Broyden from the model / a neighbour's Jacobian,
   rtol 2e-8 with the slide-to-rest step control and landing-weighted errors, warm-started
   waves, continuous batching, threads = the CPU cores;
-- `default, 1 thread`: the same on one thread; the two-core speed-up is from this run and a
-  run on all cores right after it;
+- `default, 1 thread`: the same on one thread; `default, 1 core (pinned)`: the same with every
+  thread of the process pinned to one CPU (`one_cpu`). The two-core speed-ups are from these
+  runs and a run on all cores between them;
 - `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults;
 - `plain PID rtol 1e-7` (largest N only): the defaults but diffrax's plain `PIDController`
   at rtol 1e-7, the batch's step control before `_stop_step` (the same engine otherwise).
@@ -28,6 +29,7 @@ Writes benchmarks/results/batch_throughput.{json,md,png}.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -53,6 +55,27 @@ def make_goals(n, seed=0):
     rng = np.random.default_rng(seed)
     d, a, th = rng.uniform(0.3, 3.0, n), rng.uniform(-np.pi, np.pi, n), rng.uniform(-3.0, 3.0, n)
     return np.stack([d * np.cos(a), d * np.sin(a), th], axis=1)
+
+
+@contextlib.contextmanager
+def one_cpu():
+    """Pin every thread of this process (XLA's own included) to one CPU, then restore.
+
+    A run on one Python thread is not a run on one core: XLA's CPU runtime executes parts of
+    a program on its own threads, and `plans/CPU-s` shows the one-thread rows using about
+    1.15 cores. The pinned row is the one-core baseline of the two-core speed-up."""
+    tasks = [int(t) for t in os.listdir("/proc/self/task")] if hasattr(os, "sched_setaffinity") else []
+    saved = {t: os.sched_getaffinity(t) for t in tasks}
+    try:
+        for t in tasks:
+            os.sched_setaffinity(t, {min(saved[tasks[0]])})
+        yield
+    finally:
+        for t, cpus in saved.items():
+            try:
+                os.sched_setaffinity(t, cpus)
+            except OSError:  # a thread that has ended
+                pass
 
 
 def cpu_seconds():
@@ -137,11 +160,19 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     for n in others:
         _, row = run(body, goals[:n], "default, 1 thread", threads=1)
         rows.append(dict(body=name, **row))
-        # the two-core speed-up from a pair of runs back to back, so that the machine's load
-        # drifts as little as possible between them
+        # the two-core speed-up from runs back to back, so that the machine's load drifts as
+        # little as possible between them: one thread, all cores, one thread pinned to one CPU
         _, both = run(body, goals[:n], "default")
-        extra["thread_pairs"][str(n)] = dict(cores=both["plans_per_s"], one=row["plans_per_s"])
-        log(f"  1 thread N={n}: {row['plans_per_s']:.0f} plans/s, then cores {both['plans_per_s']:.0f}")
+        with one_cpu():
+            _, pinned = run(body, goals[:n], "default, 1 core (pinned)", threads=1)
+        rows.append(dict(body=name, **pinned))
+        extra["thread_pairs"][str(n)] = dict(
+            cores=both["plans_per_s"], one=row["plans_per_s"], pinned=pinned["plans_per_s"]
+        )
+        log(
+            f"  1 thread N={n}: {row['plans_per_s']:.0f} plans/s, then cores {both['plans_per_s']:.0f}, "
+            f"then 1 core {pinned['plans_per_s']:.0f}"
+        )
     sj.plan_batch(body, goals[:600], method="newton")
     for n in others:
         _, row = run(body, goals[:n], "newton", method="newton")
@@ -166,13 +197,14 @@ def bench_body(name, sizes, n_scipy, log, others_max):
 
 
 def _thread_speedups(pairs):
-    """Two-core speed-up of the default setup from back-to-back runs: "N: x (cores / one)"."""
-    return (
-        ", ".join(
-            f"{n}: {p['cores'] / p['one']:.2f}x ({p['cores']:.0f} / {p['one']:.0f})" for n, p in pairs.items()
-        )
-        or "-"
-    )
+    """Two-core speed-up of the default setup from back-to-back runs, over one thread and over
+    one pinned core: "N: x / x"."""
+    cells = [
+        f"{n}: {p['cores'] / p['one']:.2f}x / {p['cores'] / p['pinned']:.2f}x"
+        for n, p in pairs.items()
+        if "pinned" in p
+    ]
+    return ", ".join(cells) or "-"
 
 
 def markdown(result):
@@ -199,7 +231,7 @@ def markdown(result):
     lines += [
         "",
         "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
-        "| SciPy converged | cores / 1 thread, back to back, by N |",
+        "| SciPy converged | cores over 1 thread / over 1 pinned core, back to back, by N |",
     ]
     lines += ["|---|---|---:|---:|---:|---:|---:|---|"]
     for name, ex in result["bodies"].items():
@@ -223,7 +255,13 @@ def plot(result, path):
         return
     fig, axes = plt.subplots(1, len(result["bodies"]), figsize=(5 * len(result["bodies"]), 4), squeeze=False)
     for ax, name in zip(axes[0], result["bodies"]):
-        for setup in ("default", "default, 1 thread", "newton", "plain PID rtol 1e-7"):
+        for setup in (
+            "default",
+            "default, 1 thread",
+            "default, 1 core (pinned)",
+            "newton",
+            "plain PID rtol 1e-7",
+        ):
             rs = [r for r in result["rows"] if r["body"] == name and r["setup"] == setup]
             if rs:
                 ax.loglog([r["n"] for r in rs], [r["plans_per_s"] for r in rs], "o-", label=setup)

@@ -5,11 +5,12 @@ the lanes of one cycle should need about as many ODE steps each. That number is 
 by the goal: by its turn |theta| above all (correlation 0.91 with the steps of a plan's
 simulations, paper triangle), then by the direction and length of its slide. A warm wave's
 goals are predicted by a least-squares fit, on a few smooth features of the goal, of the
-steps per simulation of the goals already solved (`fit`); the first wave's by |theta|. Goals enter in descending order of prediction, longest first, so that a
-wave's last cycles, when lanes run empty, hold the cheapest goals (longest processing time
-first). Measured at N = 10,000 on two threads (same run as the order it replaced, the
-nearest solved neighbour's total steps, ascending): lane utilisation 79 % -> 87 %
-(triangle) and 81 % -> 89 % (pentagon), 9 % fewer executed steps.
+steps per simulation of the goals already solved (`fit`); the first wave's by |theta|.
+Goals enter in descending order of prediction, longest first, so that a wave's last
+cycles, when lanes run empty, hold the cheapest goals (longest processing time first).
+Measured at N = 10,000 on two threads (same run as the order it replaced, the nearest
+solved neighbour's total steps, ascending): lane utilisation 79 % -> 87 % (triangle) and
+81 % -> 89 % (pentagon), 9 % fewer executed steps.
 
 The order changes no answer: a lane's arithmetic does not depend on its neighbours.
 """

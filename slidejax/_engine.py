@@ -111,16 +111,20 @@ def _chunks(rows, chunk, goals, starts, host_body, batched, warm):
     return tasks, spans
 
 
-def _exact_jacobians(payload, rows, goals_local, starts, chunk, run):
-    """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start)."""
+def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
+    """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start),
+    a chunk at a time on `threads` threads: the next wave waits for them."""
     host_body, _, config = payload
     rows = rows[run.out["converged"][rows]]
-    for s in range(0, rows.size, chunk):
-        src = rows[s : s + chunk]
+
+    def one(src):
         pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
         v = _warm.velocity_start_frame(run.out["velocity"][src[pad]], starts[src[pad]])
-        jac = _lane_calls.exact_jacobians(host_body, goals_local[src[pad]], v, config)
-        run.out["jacobian"][src] = jac[: src.size]
+        return _lane_calls.exact_jacobians(host_body, goals_local[src[pad]], v, config)[: src.size]
+
+    spans = [rows[s : s + chunk] for s in range(0, rows.size, chunk)]
+    for src, jac in zip(spans, in_threads(one, spans, threads)):
+        run.out["jacobian"][src] = jac
         run.out["ode_solves"][src] += 4
 
 
@@ -200,7 +204,7 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
                 if run.stats is not None:
                     run.stats["retried"] += int(failed.size)
         if k < len(schedule) - 1 and not isinstance(config[0], (Newton, FDNewton)):
-            _exact_jacobians(payload, rows, goals_local, starts, chunk, run)
+            _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run)
         solved = np.concatenate([solved, rows])
         run.final[rows] = True
         run.report()
