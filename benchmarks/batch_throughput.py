@@ -61,9 +61,9 @@ def make_goals(n, seed=0):
 def one_cpu():
     """Pin every thread of this process (XLA's own included) to one CPU, then restore.
 
-    A run on one Python thread is not a run on one core: XLA's CPU runtime executes parts of
-    a program on its own threads, and `plans/CPU-s` shows the one-thread rows using about
-    1.15 cores. The pinned row is the one-core baseline of the two-core speed-up."""
+    A run on one Python thread is not a run on one core: the process has other threads, XLA's
+    among them, and `plans/CPU-s` shows the one-thread rows using about 1.15 cores. The
+    pinned row is the one-core baseline of the two-core speed-up."""
     tasks = [int(t) for t in os.listdir("/proc/self/task")] if hasattr(os, "sched_setaffinity") else []
     saved = {t: os.sched_getaffinity(t) for t in tasks}
     try:
