@@ -78,10 +78,10 @@ class _Run:
             self.reported = e
 
 
-def _warm_inputs(run, rows, solved, goals_local, starts, length):
-    """(velocities, Jacobians, expected cost) for `rows` from their nearest solved rows."""
+def _warm_inputs(run, rows, anchors, goals_local, starts, length):
+    """(velocities, Jacobians, expected cost) for `rows` from their nearest `anchors` (the
+    converged rows solved so far)."""
     out = run.out
-    anchors = solved[np.asarray(out["converged"])[solved]]
     if anchors.size == 0:
         return None, None
     near = anchors[_warm.nearest(goals_local[rows], goals_local[anchors], length)]
@@ -91,9 +91,8 @@ def _warm_inputs(run, rows, solved, goals_local, starts, length):
     return (v, jac), cost
 
 
-def _fit_cost(run, solved, goals_local):
-    """`_cost.fit` on the converged rows solved so far (None before any)."""
-    anchors = solved[np.asarray(run.out["converged"])[solved]]
+def _fit_cost(run, anchors, goals_local):
+    """`_cost.fit` on `anchors`, the converged rows solved so far (None while too few)."""
     steps = _cost.steps_per_simulation(run.out["steps"][anchors], ROUNDS)
     return _cost.fit(goals_local[anchors], steps)
 
@@ -183,12 +182,13 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
     solved = np.zeros(0, np.int64)
     for k, rows in enumerate(schedule):
         warm = order = None
+        anchors = solved[run.out["converged"][solved]]
         if k > 0:
-            warm, cost = _warm_inputs(run, rows, solved, goals_local, starts, plan_waves[2])
+            warm, cost = _warm_inputs(run, rows, anchors, goals_local, starts, plan_waves[2])
             if warm is not None and not lanes:
                 order = np.argsort(cost, kind="stable")  # similar rows share a chunk
         if lanes:  # similar lanes share a cycle, the longest first
-            order = _cost.entry_order(goals_local[rows], _fit_cost(run, solved, goals_local))
+            order = _cost.entry_order(goals_local[rows], _fit_cost(run, anchors, goals_local))
         if order is not None:
             rows = rows[order]
             warm = None if warm is None else (warm[0][order], warm[1][order])
