@@ -11,8 +11,12 @@ g 9.8, the default friction rule). Goals: distance 0.3-3 m in any direction, rot
   thread of the process pinned to one CPU (`one_cpu`). The two-core speed-ups are from these
   runs and a run on all cores between them;
 - `newton`: `method="newton"`, exact-Jacobian Newton, otherwise the defaults;
+- `default, XLA's CPU options` (largest N only): the defaults compiled with XLA's own CPU
+  options (its MLIR fusion emitters), not slidejax's fast-compile ones (`_aot.CPU_OPTIONS`);
 - `plain PID rtol 1e-7` (largest N only): the defaults but diffrax's plain `PIDController`
   at rtol 1e-7, the batch's step control before `_stop_step` (the same engine otherwise).
+The first `plan_batch` call (compilation) is timed in this process (the triangle's is the
+process's first) and in two fresh processes per body with either set of CPU options.
 The one-thread and Newton rows run at N = 1000 and up to --others-max (default 10000).
 For each: plans/s, mean initial-value problems (IVPs) per plan as `Plan.ode_solves`
 counts them, iterations, lane utilisation (useful / executed ODE steps), converged share,
@@ -42,6 +46,7 @@ import jax
 import numpy as np
 
 import slidejax as sj
+from slidejax import _aot
 
 sys.path.insert(0, str(Path(__file__).parent))
 from scipy_baseline import body_to_numpy, plan_scipy, simulate  # noqa: E402
@@ -122,6 +127,34 @@ def independent_check(body_np, out, goals, k=100, seed=1):
     return float(np.max(err)), int(len(pick))
 
 
+# A process's first `plan_batch` call, timed in a fresh interpreter after import and body
+# loading; "xla" clears slidejax's fast-compile options (`_aot.CPU_OPTIONS`).
+FIRST_CALL = """
+import sys, time
+import slidejax as sj
+from slidejax import _aot
+if sys.argv[2] == "xla":
+    _aot.CPU_OPTIONS.clear()
+body = sj.load_body(sys.argv[1])
+t = time.perf_counter()
+sj.plan_batch(body, [[1.0, 0.5, 0.3]])
+print(time.perf_counter() - t)
+"""
+
+
+def fresh_first_calls(name, reps=2):
+    """{"default": [s, ...], "xla": [s, ...]}: first calls in fresh processes, alternating."""
+    import subprocess
+
+    out = {"default": [], "xla": []}
+    for _ in range(reps):
+        for kind in out:
+            args = [sys.executable, "-c", FIRST_CALL, str(EXAMPLES / f"{name}.toml"), kind]
+            done = subprocess.run(args, capture_output=True, text=True, check=True)
+            out[kind].append(float(done.stdout.split()[-1]))
+    return out
+
+
 def bench_body(name, sizes, n_scipy, log, others_max):
     body = sj.load_body(EXAMPLES / f"{name}.toml")
     goals = make_goals(max(sizes))
@@ -130,6 +163,8 @@ def bench_body(name, sizes, n_scipy, log, others_max):
     sj.plan_batch(body, goals[:1])
     extra["first_call_s"] = time.perf_counter() - t
     log(f"{name}: first plan_batch call {extra['first_call_s']:.1f} s")
+    extra["fresh_first_calls"] = fresh_first_calls(name)
+    log(f"  in fresh processes: {extra['fresh_first_calls']}")
     sj.plan_batch(body, goals[:600])  # compile the warm-start path too (waves start at 512 goals)
     sj.plan_batch(body, goals[:600], threads=1)
     for n in sizes:
@@ -147,6 +182,17 @@ def bench_body(name, sizes, n_scipy, log, others_max):
                 f"  independent re-simulation of {extra['independent_k']}: "
                 f"max error {extra['independent_max_error']:.2e}"
             )
+    # XLA's own CPU options (its MLIR fusion emitters) against slidejax's fast-compile ones,
+    # right after the default run at the largest N: what `_aot.CPU_OPTIONS` costs in speed.
+    saved = dict(_aot.CPU_OPTIONS)
+    _aot.CPU_OPTIONS.clear()
+    try:
+        sj.plan_batch(body, goals[:600])
+        _, row = run(body, goals[: max(sizes)], "default, XLA's CPU options")
+    finally:
+        _aot.CPU_OPTIONS.update(saved)
+    rows.append(dict(body=name, **row))
+    log(f"  XLA's CPU options N={max(sizes)}: {row['plans_per_s']:.0f} plans/s")
     # The same engine with the step control before this round (diffrax's plain PID at rtol
     # 1e-7, the batch default then): what `_stop_step` and the landing weights gained.
     n = max(sizes)
@@ -207,6 +253,10 @@ def _thread_speedups(pairs):
     return ", ".join(cells) or "-"
 
 
+def _seconds(values):
+    return ", ".join(f"{v:.1f}" for v in values) if values else "-"
+
+
 def markdown(result):
     lines = [
         "# plan_batch throughput, default body and arguments",
@@ -230,14 +280,16 @@ def markdown(result):
         )
     lines += [
         "",
-        "| body | friction | first call s | independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
+        "| body | friction | first call s | first call s, fresh processes | with XLA's CPU options "
+        "| independent re-sim max error (k) | SciPy plans/s | SciPy IVPs "
         "| SciPy converged | cores over 1 thread / over 1 pinned core, back to back, by N |",
     ]
-    lines += ["|---|---|---:|---:|---:|---:|---:|---|"]
+    lines += ["|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for name, ex in result["bodies"].items():
-        sp = ex["scipy"]
+        sp, fresh = ex["scipy"], ex.get("fresh_first_calls", {})
         lines.append(
-            f"| {name} | {ex['friction']} | {ex['first_call_s']:.1f} | {ex['independent_max_error']:.2e} "
+            f"| {name} | {ex['friction']} | {ex['first_call_s']:.1f} | {_seconds(fresh.get('default'))} "
+            f"| {_seconds(fresh.get('xla'))} | {ex['independent_max_error']:.2e} "
             f"({ex['independent_k']}) | {sp['plans_per_s']:.2f} ({sp['n']} goals) | {sp['ivps']:.1f} | "
             f"{100 * sp['converged']:.0f} % | {_thread_speedups(ex.get('thread_pairs', {}))} |"
         )
@@ -260,6 +312,7 @@ def plot(result, path):
             "default, 1 thread",
             "default, 1 core (pinned)",
             "newton",
+            "default, XLA's CPU options",
             "plain PID rtol 1e-7",
         ):
             rs = [r for r in result["rows"] if r["body"] == name and r["setup"] == setup]

@@ -31,6 +31,11 @@ import numpy as np
 
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")
+# XLA's CPU compiler with its classic (elemental) fusion emitters instead of the MLIR ones:
+# the lanes' cycle compiles in 2.3 s instead of 3.4 s, so that a process's first
+# `plan_batch` call takes 4.3 s instead of 6.0 s, and the code runs ~3 % slower
+# (benchmarks/batch_throughput.py measures both). Empty: XLA's defaults.
+CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _FOLDER: list = [None]  # where executables are kept; None: in this process only (`use_folder`)
 _MEMO: dict = {}  # key -> executable, for repeated calls in one process
 
@@ -92,8 +97,21 @@ def key(name: str, args, settings) -> str:
     leaves, tree = jax.tree.flatten(args)
     shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
     parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
+    parts += (repr(sorted(CPU_OPTIONS.items())),)
     h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
     return f"{name}-{h.hexdigest()[:40]}"
+
+
+def _compile(lowered):
+    """`lowered.compile()`, with `CPU_OPTIONS` on CPU (skipped by a jaxlib that lacks them)."""
+    if not CPU_OPTIONS or jax.devices()[0].platform != "cpu":
+        return lowered.compile()
+    try:
+        return lowered.compile(compiler_options=CPU_OPTIONS)
+    except jax.errors.JaxRuntimeError as err:
+        if "compile option" not in str(err):
+            raise
+        return lowered.compile()
 
 
 def _prepare_load() -> bool:
@@ -153,7 +171,7 @@ def compiled(name: str, make: Callable, args: tuple, out_keys: tuple, settings=(
 
     def fresh():
         lowered = jax.jit(make()).lower(*args)
-        return lowered, lowered.compile()
+        return lowered, _compile(lowered)
 
     if path is not None and path.is_file() and _prepare_load():
         try:

@@ -254,4 +254,4 @@ def plan_batch(
     finally:
         if bar is not None:
             bar.close()
-    return Plan(**{name: jnp.asarray(arr) for name, arr in out.items()})
+    return Plan(**{name: jax.device_put(arr) for name, arr in out.items()})

@@ -15,7 +15,7 @@ where `plan` lands from the same start.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from ._lane_calls import POOL_KEYS, LaneCalls
@@ -103,7 +103,7 @@ def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, st
         cursor[0] += take.size
         refill = np.zeros(size, bool)
         refill[take] = True
-        new = tuple(jnp.asarray(x) for x in (g, s, wv, wj, use, new_rows.astype(np.int32)))
+        new = tuple(jax.device_put(x) for x in (g, s, wv, wj, use, new_rows.astype(np.int32)))
         return new, refill, new_rows
 
     new, _, new_rows = inputs(width, np.arange(min(width, n)))

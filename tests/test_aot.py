@@ -43,3 +43,20 @@ def test_memo_compiles_once_per_key(monkeypatch):
     assert float(out["s"]) == pytest.approx(3.0 * np.sum(x + 1.0)) and np.all(np.asarray(out["d"]) == 1.0)
     _aot.compiled("test-sum", make, (np.arange(5.0), np.float64(2.0)), ("s", "d"), ("memo",))
     assert len(made) == 2  # another shape is another executable
+
+
+def test_cpu_options_key_the_executable_and_an_unknown_one_falls_back(monkeypatch):
+    """`CPU_OPTIONS` are part of the key (an executable is never served under other options),
+    and a jaxlib without an option compiles with XLA's defaults instead of failing."""
+    monkeypatch.setattr(_aot, "_FOLDER", [None])
+    x = np.linspace(0.0, 1.0, 5)
+    ours = _aot.key("test-opts", (x,), ())
+    monkeypatch.setattr(_aot, "CPU_OPTIONS", {})
+    assert _aot.key("test-opts", (x,), ()) != ours
+    monkeypatch.setattr(_aot, "CPU_OPTIONS", {"xla_cpu_no_such_option_in_any_jaxlib": True})
+
+    def make():
+        return lambda x: {"y": jnp.sin(x) * jnp.exp(x)}
+
+    out = _aot.compiled("test-opts", make, (x,), ("y",))(x)
+    np.testing.assert_allclose(np.asarray(out["y"]), np.sin(x) * np.exp(x), rtol=1e-15)
