@@ -31,10 +31,12 @@ import numpy as np
 
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")
-# XLA's CPU compiler with its classic (elemental) fusion emitters instead of the MLIR ones:
-# the lanes' cycle compiles in 2.3 s instead of 3.4 s, so that a process's first
-# `plan_batch` call takes 4.3 s instead of 6.0 s, and the code runs ~3 % slower
-# (benchmarks/batch_throughput.py measures both). Empty: XLA's defaults.
+# Fast compilation (`compiled(..., fast_compile=True)`): XLA's CPU compiler with its classic
+# (elemental) fusion emitters instead of the MLIR ones. The lanes' cycle of `plan_batch`'s
+# default (Broyden) compiles in 2.3 s instead of 3.4 s, so that a process's first call takes
+# 4.3 s instead of 6.0 s, for code ~5 % slower; forward-mode Jacobians run ~25 % slower
+# that way, so Newton's Jacobian cycle and the waves' exact Jacobians keep XLA's defaults
+# (benchmarks/batch_throughput.py). Empty: XLA's defaults everywhere.
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _FOLDER: list = [None]  # where executables are kept; None: in this process only (`use_folder`)
 _MEMO: dict = {}  # key -> executable, for repeated calls in one process
@@ -90,24 +92,30 @@ def _machine() -> str:
     return f"{platform.machine()} {kind} {flags}"
 
 
-def key(name: str, args, settings) -> str:
-    """The file key of function `name` for example `args` and hashable `settings`."""
+def key(name: str, args, settings, options=None) -> str:
+    """The file key of function `name` for example `args`, hashable `settings` and XLA
+    compile `options` (a dict, None for none)."""
     import jaxlib
 
     leaves, tree = jax.tree.flatten(args)
     shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
     parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
-    parts += (repr(sorted(CPU_OPTIONS.items())),)
+    parts += (repr(sorted((options or {}).items())),)
     h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
     return f"{name}-{h.hexdigest()[:40]}"
 
 
-def _compile(lowered):
-    """`lowered.compile()`, with `CPU_OPTIONS` on CPU (skipped by a jaxlib that lacks them)."""
-    if not CPU_OPTIONS or jax.devices()[0].platform != "cpu":
+def _options(fast_compile: bool) -> dict:
+    """The XLA compile options of an executable: `CPU_OPTIONS` for fast compilation on CPU."""
+    return dict(CPU_OPTIONS) if fast_compile and jax.devices()[0].platform == "cpu" else {}
+
+
+def _compile(lowered, options: dict):
+    """`lowered.compile()` with `options` (skipped by a jaxlib that lacks them)."""
+    if not options:
         return lowered.compile()
     try:
-        return lowered.compile(compiler_options=CPU_OPTIONS)
+        return lowered.compile(compiler_options=options)
     except jax.errors.JaxRuntimeError as err:
         if "compile option" not in str(err):
             raise
@@ -148,7 +156,9 @@ def _serialisable(lowered) -> bool:
     return all(_LOADABLE_CALLS.fullmatch(c) for c in calls)
 
 
-def compiled(name: str, make: Callable, args: tuple, out_keys: tuple, settings=()) -> Callable:
+def compiled(
+    name: str, make: Callable, args: tuple, out_keys: tuple, settings=(), fast_compile: bool = True
+) -> Callable:
     """`fn` compiled for `args`, loaded from the folder of `use_folder` when compiled there before.
 
     **Arguments:**
@@ -156,12 +166,15 @@ def compiled(name: str, make: Callable, args: tuple, out_keys: tuple, settings=(
     - `make() -> fn`, called only when `fn` must be compiled; `fn(*args) -> dict`: a
       function of arrays (lists of arrays allowed) returning a dict with the keys `out_keys`.
     - `args`: example arguments (numpy arrays), with the shapes and dtypes of later calls.
+    - `fast_compile`: compile with `CPU_OPTIONS` (on CPU), for code whose compilation
+      outweighs its run time; False for hot code that they slow down (forward-mode Jacobians).
 
     **Returns:** a callable taking arguments like `args` and returning the dict.
     """
     from jax.experimental import serialize_executable as se
 
-    name_key = key(name, args, settings)
+    options = _options(fast_compile)
+    name_key = key(name, args, settings, options)
     if name_key in _MEMO:
         return _MEMO[name_key]
     in_tree = jax.tree.structure((args, {}))
@@ -171,7 +184,7 @@ def compiled(name: str, make: Callable, args: tuple, out_keys: tuple, settings=(
 
     def fresh():
         lowered = jax.jit(make()).lower(*args)
-        return lowered, _compile(lowered)
+        return lowered, _compile(lowered, options)
 
     if path is not None and path.is_file() and _prepare_load():
         try:

@@ -104,8 +104,16 @@ class LaneCalls:
             self.first = dict(make(leaves, new))
             packed = {k: self.first[k] for k in PACKED}
             keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
+            # Jacobian cycles (Newton's, by forward mode) are hot code that fast compilation
+            # slows by a quarter; a value cycle (Broyden's) only by ~5 %, for 1 s less compiling.
+            jacobians = _lanes.two_kinds(config[0]) and not value_only
             self._cycle = _aot.compiled(
-                "lanes_cycle", cycle_fn, (leaves, packed, new, np.zeros(width, bool)), keys, settings
+                "lanes_cycle",
+                cycle_fn,
+                (leaves, packed, new, np.zeros(width, bool)),
+                keys,
+                settings,
+                fast_compile=not jacobians,
             )
 
     def cycle(self, pool: dict, new, refill):
@@ -127,5 +135,7 @@ def exact_jacobians(body, goals_local, velocities, config):
         return fn
 
     with _LOCK:
-        run = _aot.compiled("lanes_jacobians", make, args, ("jacobian",), (repr(config), identity))
+        run = _aot.compiled(
+            "lanes_jacobians", make, args, ("jacobian",), (repr(config), identity), fast_compile=False
+        )
     return np.asarray(run(*args)["jacobian"])

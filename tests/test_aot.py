@@ -45,14 +45,13 @@ def test_memo_compiles_once_per_key(monkeypatch):
     assert len(made) == 2  # another shape is another executable
 
 
-def test_cpu_options_key_the_executable_and_an_unknown_one_falls_back(monkeypatch):
-    """`CPU_OPTIONS` are part of the key (an executable is never served under other options),
-    and a jaxlib without an option compiles with XLA's defaults instead of failing."""
+def test_compile_options_key_the_executable_and_an_unknown_one_falls_back(monkeypatch):
+    """The compile options are part of the key (an executable is never served under other
+    options), and a jaxlib without an option compiles with XLA's defaults instead of failing."""
     monkeypatch.setattr(_aot, "_FOLDER", [None])
     x = np.linspace(0.0, 1.0, 5)
-    ours = _aot.key("test-opts", (x,), ())
-    monkeypatch.setattr(_aot, "CPU_OPTIONS", {})
-    assert _aot.key("test-opts", (x,), ()) != ours
+    fast = _aot.key("test-opts", (x,), (), _aot._options(True))
+    assert fast != _aot.key("test-opts", (x,), (), _aot._options(False))
     monkeypatch.setattr(_aot, "CPU_OPTIONS", {"xla_cpu_no_such_option_in_any_jaxlib": True})
 
     def make():
