@@ -38,6 +38,7 @@ import json
 import os
 import platform
 import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -144,8 +145,6 @@ print(time.perf_counter() - t)
 
 def fresh_first_calls(name, reps=2):
     """{"default": [s, ...], "xla": [s, ...]}: first calls in fresh processes, alternating."""
-    import subprocess
-
     out = {"default": [], "xla": []}
     for _ in range(reps):
         for kind in out:

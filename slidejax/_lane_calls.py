@@ -104,8 +104,9 @@ class LaneCalls:
             self.first = dict(make(leaves, new))
             packed = {k: self.first[k] for k in PACKED}
             keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
-            # Jacobian cycles (Newton's, by forward mode) are hot code that fast compilation
-            # slows by a quarter; a value cycle (Broyden's) only by ~5 %, for 1 s less compiling.
+            # A cycle that evaluates Jacobians (Newton's by forward mode, which fast compilation
+            # slows by a quarter; FD Newton's, n + 1 problems) is the hot code of its method and
+            # keeps XLA's defaults; a value cycle (Broyden's) runs ~5 % slower, for 1 s less compiling.
             jacobians = _lanes.two_kinds(config[0]) and not value_only
             self._cycle = _aot.compiled(
                 "lanes_cycle",
