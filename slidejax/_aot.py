@@ -13,10 +13,16 @@ strategy and its parameters), their shapes and dtypes, the versions of slidejax 
 its source files), jax and jaxlib, and the machine (platform, CPU). A key that does not
 match is never loaded. Executables with host callbacks (`EQX_ON_ERROR=raise`) or unknown
 custom calls are not written: they cannot be loaded in another process.
+
+By default the files are kept in the `aot` folder of the user's cache (`_cache.folder`:
+`$SLIDEJAX_CACHE_DIR`, `$XDG_CACHE_HOME/slidejax` or `~/.cache/slidejax`), found at the first
+compilation, never at import; `use_folder` chooses another or none. A file is loaded (it is
+a pickle) only when `_cache` trusts it and its folder, and written through `_cache` too.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -29,6 +35,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from . import _cache
+
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")
 # Fast compilation (`compiled(..., fast_compile=True)`): XLA's CPU compiler with its classic
@@ -38,17 +46,23 @@ _LOADABLE_CALLS = re.compile(r"lapack_\w+")
 # that way, so Newton's Jacobian cycle and the waves' exact Jacobians keep XLA's defaults
 # (benchmarks/batch_throughput.py). Empty: XLA's defaults everywhere.
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_FOLDER: list = [None]  # where executables are kept; None: in this process only (`use_folder`)
+DEFAULT = object()  # `use_folder`'s default: the user's cache, as the environment says
+_FOLDER: list = [DEFAULT]  # where executables are kept (`use_folder`)
 _MEMO: dict = {}  # key -> executable, for repeated calls in one process
 
 
-def use_folder(folder):
-    """Keep compiled executables in `folder` (None: only in memory). The CLI calls this."""
-    _FOLDER[0] = None if folder is None else Path(folder)
+def use_folder(folder=DEFAULT) -> None:
+    """Keep compiled executables in `folder`: a path, None for this process's memory only,
+    or `DEFAULT` (what `use_folder()` restores): the `aot` folder of the user's cache,
+    looked up in the environment at each compilation (`_cache.folder`)."""
+    _FOLDER[0] = folder if folder is None or folder is DEFAULT else Path(folder)
 
 
-def folder():
-    """The folder of `use_folder` (None: executables are kept only in memory)."""
+def folder() -> Path | None:
+    """The folder where executables are kept now (None: only in memory); not created here."""
+    if _FOLDER[0] is DEFAULT:
+        root = _cache.folder()
+        return None if root is None else root / "aot"
     return _FOLDER[0]
 
 
@@ -100,7 +114,8 @@ def key(name: str, args, settings, options=None) -> str:
     leaves, tree = jax.tree.flatten(args)
     shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
     parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
-    parts += (repr(sorted((options or {}).items())),)
+    # equinox's error mode decides whether runtime checks raise or give NaN: part of the code
+    parts += (repr(sorted((options or {}).items())), os.environ.get("EQX_ON_ERROR", "raise"))
     h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
     return f"{name}-{h.hexdigest()[:40]}"
 
@@ -144,7 +159,8 @@ def _checked(loaded, path: Path, fresh, name_key: str):
         try:
             return jax.block_until_ready(loaded(*args))
         except jax.errors.JaxRuntimeError:
-            path.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)
             _MEMO[name_key] = fresh()[1]
             return _MEMO[name_key](*args)
 
@@ -159,7 +175,7 @@ def _serialisable(lowered) -> bool:
 def compiled(
     name: str, make: Callable, args: tuple, out_keys: tuple, settings=(), fast_compile: bool = True
 ) -> Callable:
-    """`fn` compiled for `args`, loaded from the folder of `use_folder` when compiled there before.
+    """`fn` compiled for `args`, loaded from the folder (`folder`) when compiled there before.
 
     **Arguments:**
     - `name`, `settings`: what the function is and the hashable options baked into it.
@@ -179,22 +195,25 @@ def compiled(
         return _MEMO[name_key]
     in_tree = jax.tree.structure((args, {}))
     out_tree = jax.tree.structure({k: 0 for k in out_keys})
-    folder = _FOLDER[0]
-    path = None if folder is None else folder / f"{name_key}.bin"
+    where = folder()
+    path = None if where is None else where / f"{name_key}{_cache.SUFFIX}"
 
     def fresh():
         lowered = jax.jit(make()).lower(*args)
         return lowered, _compile(lowered, options)
 
-    if path is not None and path.is_file() and _prepare_load():
+    # `read_trusted` vouches for the file before pickle sees it; None: missing or not trusted.
+    blob = _cache.read_trusted(path) if path is not None and _prepare_load() else None
+    if blob is not None:
         try:
-            loaded = se.deserialize_and_load(path.read_bytes(), in_tree, out_tree)
-        except Exception:  # a damaged or foreign file costs a compilation, never the run
+            loaded = se.deserialize_and_load(blob, in_tree, out_tree)
+        except Exception:  # a foreign file (another jaxlib) costs a compilation, never the run
             loaded = None
         if loaded is not None:
             _MEMO[name_key] = _checked(loaded, path, fresh, name_key)
             return _MEMO[name_key]
-        path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            path.unlink(missing_ok=True)
     lowered, executable = fresh()
     _MEMO[name_key] = executable
     # An executable that jax's persistent cache handed back does not serialise completely.
@@ -202,10 +221,7 @@ def compiled(
     if path is not None and not cache_on and _serialisable(lowered) and _prepare_load():
         try:
             blob, _, _ = se.serialize(executable)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(blob)
-            os.replace(tmp, path)
-        except (OSError, ValueError, NotImplementedError):
-            pass  # an unwritable cache only costs the next run a compilation
+        except (ValueError, NotImplementedError):
+            return executable  # not serialisable here: the next run compiles it again
+        _cache.write_atomic(path, blob)  # an unwritable cache only costs the next run a compilation
     return executable

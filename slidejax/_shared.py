@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from . import _aot
+from . import _aot, _cache
 from ._status import PlanStatus, SimulationStatus
 
 PLAN_FIELDS = (
@@ -97,31 +97,29 @@ def prepared_file(path: Path, build: Callable) -> Prepared:
     """The prepared body of body file `path`, from the disk when this file was prepared before.
 
     `build(path)` makes the (bucketed) body on a miss. The key is the file's bytes and
-    slidejax's source (`_aot.key`), so an edited file or package is never served stale.
+    slidejax's source (`_aot.key`), so an edited file or package is never served stale. The
+    stored body (an npz, no pickles) is read and written through `_cache`, as executables are.
     """
     folder = _aot.folder()
     data = Path(path).read_bytes()
     digest = hashlib.sha256(data + b"\0" + _aot.source_hash().encode()).hexdigest()[:40]
-    store = None if folder is None else folder / f"body-{digest}.npz"
-    if store is not None and store.is_file():
+    store = None if folder is None else folder / f"body-{digest}{_cache.SUFFIX}"
+    blob = None if store is None else _cache.read_trusted(store)
+    if blob is not None:
         try:
-            with np.load(store, allow_pickle=False) as z:
+            with np.load(io.BytesIO(blob), allow_pickle=False) as z:
                 info = json.loads(str(z["info"]))
                 leaves = [z[f"leaf{i}"] for i in range(info["n"])]
             return Prepared(leaves, tuple(info["identity"]), info["friction"], lambda: build(path))
         except (OSError, ValueError, KeyError):
-            store.unlink(missing_ok=True)  # damaged: prepare it again
+            pass  # from another version of the format: prepare it again, and replace it below
     prepared = prepare(build(path))
     if store is not None:
         info = {"n": len(prepared.leaves), "identity": list(prepared.identity), "friction": prepared.friction}
         arrays = {f"leaf{i}": x for i, x in enumerate(prepared.leaves)}
-        try:
-            store.parent.mkdir(parents=True, exist_ok=True)
-            tmp = store.with_name(f".{store.stem}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, info=np.array(json.dumps(info)), **arrays)
-            os.replace(tmp, store)
-        except OSError:
-            pass  # an unwritable cache only costs the next run the body's construction
+        buffer = io.BytesIO()
+        np.savez(buffer, info=np.array(json.dumps(info)), **arrays)
+        _cache.write_atomic(store, buffer.getvalue())  # unwritable: the next run builds the body again
     return prepared
 
 

@@ -15,6 +15,7 @@ code 2. Compiled code is kept on disk (see `configure_cache`): a second `plan` o
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -23,7 +24,6 @@ from ._cli_batch import cmd_batch, cmd_merge
 from ._cli_single import InputError as InputError  # noqa: F401  (raised by the commands)
 from ._cli_single import cmd_examples, cmd_plan, cmd_reproduce, cmd_simulate
 
-DEFAULT_CACHE = Path("~/.cache/slidejax/jax")
 METHOD_CHOICES = ("newton", "broyden", "broyden_exact", "fd_newton", "broyden_model")
 FORMULATION_CHOICES = ("event", "tpbv")
 AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_aot`)
@@ -44,31 +44,32 @@ def uses_aot(args) -> bool:
 
 
 def configure_cache(command: str = "batch", aot: bool | None = None) -> str | None:
-    """Keep compiled code on disk for this process; return the folder.
+    """Keep compiled code on disk for this process; return the folder (None: no cache).
 
-    The folder is `$SLIDEJAX_CACHE_DIR`, else ~/.cache/slidejax/jax; `SLIDEJAX_NO_CACHE=1`
-    turns it off. `plan`, `simulate` and a `batch` that continuous batching plans (`aot`
-    True; default: the command is in `AOT_COMMANDS`) keep whole compiled executables in
-    its `aot` subfolder (`_aot`), which skips tracing as well as compiling; the other
-    commands use JAX's persistent compilation cache there. The two do not mix in one process: an
-    executable that the persistent cache handed back serialises incompletely.
+    The folder is the library's (`_cache.folder`): `$SLIDEJAX_CACHE_DIR`, else
+    `$XDG_CACHE_HOME/slidejax`, else ~/.cache/slidejax; `SLIDEJAX_NO_CACHE=1` turns it off.
+    `plan`, `simulate` and a `batch` that continuous batching plans (`aot` True; default:
+    the command is in `AOT_COMMANDS`) keep whole compiled executables in its `aot` subfolder
+    (`_aot`), which skips tracing as well as compiling; the other commands use JAX's
+    persistent compilation cache in its `jax` subfolder. The two do not mix in one process:
+    an executable that the persistent cache handed back serialises incompletely. JAX loads
+    executables from its cache too, so it is used only in a folder `_cache.trusted_folder`
+    trusts (created 0700); otherwise slidejax warns once and compiles.
 
     Equinox's runtime checks (`eqx.error_if`) compile to host callbacks, which neither
     cache can keep, so unless the user chose `EQX_ON_ERROR` themselves it is set to "nan":
     a failed check then yields NaN, which the planner reports per goal as NONFINITE.
     """
-    from . import _aot
+    from . import _aot, _cache
 
     _aot.use_folder(None)
-    if os.environ.get("SLIDEJAX_NO_CACHE", "") not in ("", "0"):
-        return None
+    folder = _cache.folder()
+    keep_executables = command in AOT_COMMANDS if aot is None else aot
+    sub = "aot" if keep_executables else "jax"
+    if folder is None or not _cache.trusted_folder(folder / sub, create=True):
+        return None  # off, untrusted (warned) or uncreatable: compile, never cost the run
     import jax
 
-    folder = Path(os.environ.get("SLIDEJAX_CACHE_DIR") or DEFAULT_CACHE).expanduser()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return None  # a read-only home only costs the cache, never the run
     if "EQX_ON_ERROR" not in os.environ:
         # equinox reads the variable when imported, and looks the value up again in
         # `_errors` each time it traces a check.
@@ -76,14 +77,16 @@ def configure_cache(command: str = "batch", aot: bool | None = None) -> str | No
 
         os.environ["EQX_ON_ERROR"] = "nan"
         equinox._errors.EQX_ON_ERROR = "nan"
-    if command in AOT_COMMANDS if aot is None else aot:
-        _aot.use_folder(folder / "aot")
+    if keep_executables:
+        _aot.use_folder(folder / sub)
         return str(folder)
     settings = {
-        "jax_compilation_cache_dir": str(folder),
+        "jax_compilation_cache_dir": str(folder / sub),
         "jax_persistent_cache_min_compile_time_secs": 0.0,
         "jax_persistent_cache_min_entry_size_bytes": 0,
     }
+    if importlib.util.find_spec("filelock") is not None:  # JAX's size bound needs it
+        settings["jax_compilation_cache_max_size"] = _cache.max_bytes()
     for name, value in settings.items():
         jax.config.update(name, value)
         os.environ[name.upper()] = str(value)  # for worker processes (`batch --workers`)
@@ -113,7 +116,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="slidejax",
         epilog="exit codes: 0 done; 1 the plan did not converge or the body did not stop; 2 bad input "
         "(one line on stderr); 130 interrupted. Compiled code is cached in $SLIDEJAX_CACHE_DIR "
-        "(default ~/.cache/slidejax/jax); SLIDEJAX_NO_CACHE=1 turns the cache off.",
+        "(default $XDG_CACHE_HOME/slidejax or ~/.cache/slidejax, kept private: 0700); "
+        "SLIDEJAX_NO_CACHE=1 turns the cache off, SLIDEJAX_CACHE_MAX_MB bounds it (default 2048).",
         description="Plan initial velocities that slide a flat object to rest at a goal pose "
         "(Li & Payandeh). Poses are X Y THETA (m, m, rad), velocities VX VY W (world frame).",
     )

@@ -2,10 +2,13 @@
 
 import os
 import pathlib
+import tempfile
 
 # Equinox's runtime checks compile to host callbacks, which JAX never writes to its
 # persistent cache; every solve here runs with throw=False, so NaN mode changes no result.
 os.environ.setdefault("EQX_ON_ERROR", "nan")
+# The library keeps compiled executables in the user's cache by default: keep the tests' own.
+os.environ.setdefault("SLIDEJAX_CACHE_DIR", tempfile.mkdtemp(prefix="slidejax-tests-"))
 
 import jax  # noqa: E402
 
