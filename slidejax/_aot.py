@@ -11,8 +11,11 @@ The file is keyed by everything that shapes the executable: the function's name 
 settings, the tree structure of its arguments including the body's static fields (friction
 strategy and its parameters), their shapes and dtypes, the versions of slidejax (a hash of
 its source files), jax and jaxlib, and the machine (platform, CPU). A key that does not
-match is never loaded. Executables with host callbacks (`EQX_ON_ERROR=raise`) or unknown
-custom calls are not written: they cannot be loaded in another process.
+match is never loaded. Executables with host callbacks or unknown custom calls are not
+written: they cannot be loaded in another process. equinox's runtime checks compile to host
+callbacks unless they give NaN, so slidejax traces its own executables with the checks in
+NaN mode (`checks_as_nan`) unless the user set `EQX_ON_ERROR`: a failed check then reads as
+a non-finite result, which the planners report per goal.
 
 By default the files are kept in the `aot` folder of the user's cache (`_cache.folder`:
 `$SLIDEJAX_CACHE_DIR`, `$XDG_CACHE_HOME/slidejax` or `~/.cache/slidejax`), found at the first
@@ -115,9 +118,31 @@ def key(name: str, args, settings, options=None) -> str:
     shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
     parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
     # equinox's error mode decides whether runtime checks raise or give NaN: part of the code
-    parts += (repr(sorted((options or {}).items())), os.environ.get("EQX_ON_ERROR", "raise"))
+    parts += (repr(sorted((options or {}).items())), check_mode())
     h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
     return f"{name}-{h.hexdigest()[:40]}"
+
+
+def check_mode() -> str:
+    """The mode equinox's runtime checks are traced in inside slidejax's executables."""
+    return os.environ.get("EQX_ON_ERROR", "nan")
+
+
+@contextlib.contextmanager
+def checks_as_nan():
+    """Trace equinox's checks in `check_mode` (NaN unless the user chose): callback-free code."""
+    import equinox._errors as errors  # equinox reads the mode from here at trace time
+
+    # equinox offers only the environment variable, read at its import. Its jitted check is
+    # cached by its static arguments, which do not include the mode: a fresh one for our
+    # traces keeps the user's checks and ours from being served each other's mode.
+    saved = errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit
+    errors.EQX_ON_ERROR = check_mode()
+    errors.branched_error_if_impl_jit = eqx.filter_jit(errors.branched_error_if_impl)
+    try:
+        yield
+    finally:
+        errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit = saved
 
 
 def _options(fast_compile: bool) -> dict:
@@ -199,7 +224,8 @@ def compiled(
     path = None if where is None else where / f"{name_key}{_cache.SUFFIX}"
 
     def fresh():
-        lowered = jax.jit(make()).lower(*args)
+        with checks_as_nan():
+            lowered = jax.jit(make()).lower(*args)
         return lowered, _compile(lowered, options)
 
     # `read_trusted` vouches for the file before pickle sees it; None: missing or not trusted.

@@ -167,6 +167,7 @@ def plan_batch(
     tol: Tolerance = Tolerance(),
     max_iterations: int = 40,
     settings: SolverSettings | None = None,
+    check_settings: SolverSettings | None = None,
     on_chunk: Callable | None = None,
     stats: dict | None = None,
 ) -> Plan:
@@ -180,6 +181,7 @@ def plan_batch(
       Jacobian or a neighbour's, no finite differences). "newton" is exact-Jacobian Newton.
     - `formulation`, `tol`, `max_iterations`: as for `plan`.
     - `settings`: ODE settings; default `SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)`.
+    - `check_settings`: ODE settings of the certifying re-simulation (as for `plan`).
     - `chunk_size`: goals per compiled call; the last chunk is padded, so one compilation
       serves every N. Rounded up to a multiple of the number of devices.
     - `devices`: jax devices to shard each chunk over (default: all, on a multi-GPU host).
@@ -223,7 +225,7 @@ def plan_batch(
     width = 1 if mesh is None else mesh.size
     chunk = -(-int(chunk_size) // width) * width
     settings = BATCH_SETTINGS if settings is None else settings
-    config = (solver, formulation, tol, int(max_iterations), settings)
+    config = (solver, formulation, tol, int(max_iterations), settings, check_settings)
     threads = (default_threads() if mesh is None else 1) if threads is None else int(threads)
 
     good = _finite_rows(goals, n) & _finite_rows(starts, n)

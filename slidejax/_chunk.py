@@ -25,16 +25,17 @@ FIELDS = tuple(Plan.__dataclass_fields__)
 
 
 @eqx.filter_jit
-def _plan_chunk(body, goals, starts, warm, method, formulation, tol, max_iterations, settings, body_batched):
+def _plan_chunk(
+    body, goals, starts, warm, method, formulation, tol, max_iterations, settings, check, batched
+):
     TRACES["chunk"] += 1
     method = for_vmap(method)  # no per-row lax.cond: under vmap it would run both branches
 
     def one(b, goal, start, v, jac):
-        return _plan(
-            b, goal, start, None, method, formulation, tol, max_iterations, settings, (v, jac, warm[2])
-        )
+        config = (method, formulation, tol, max_iterations, settings)
+        return _plan(b, goal, start, None, *config, (v, jac, warm[2]), check)
 
-    body_axis = eqx.if_array(0) if body_batched else None
+    body_axis = eqx.if_array(0) if batched else None
     return eqx.filter_vmap(one, in_axes=(body_axis, 0, 0, 0, 0))(body, goals, starts, warm[0], warm[1])
 
 

@@ -45,6 +45,17 @@ def _speed_of(y, args):
     return speed(args[0], y)
 
 
+def _time_scale_of(args):
+    """Real seconds per unit of solver time (T_f when eq. (13) rescales time)."""
+    return args[1]
+
+
+# A landing-error estimate summed from local error estimates misses some of the global
+# error (up to ~4x on spin-heavy slides, where the friction's derivatives change fast):
+# `Trajectory.error` is the sum times this margin.
+ERROR_MARGIN = 5.0
+
+
 def speed(body, state) -> Float[Array, ""]:
     """sqrt(Xd^2 + Yd^2 + (w L)^2): the spin counted as the speed of the radius of gyration."""
     l2 = body.inertia / body.mass
@@ -72,8 +83,10 @@ class Trajectory(eqx.Module):
 
     **Fields:** `final_pose` (X, Y, theta) at the stop, `final_velocity`, `stop_time`,
     `status` (a `SimulationStatus` code; `.message` reads it), `steps` (accepted solver
-    steps), and when `ts` were requested, `ts` and `states` (len(ts), 6), the states after
-    the stop held at the final one.
+    steps), `error`, an estimate of the integration error of `final_pose` (m, m, rad: the
+    landing errors of the steps, summed, times `ERROR_MARGIN`; inf without the default
+    `stop_approach` controller), and when `ts` were requested, `ts` and `states`
+    (len(ts), 6), the states after the stop held at the final one.
     """
 
     final_pose: Float[Array, 3]
@@ -83,6 +96,7 @@ class Trajectory(eqx.Module):
     steps: Int[Array, ""]
     ts: Float[Array, " k"] | None = None
     states: Float[Array, "k 6"] | None = None
+    error: Float[Array, 3] | None = None
 
     @property
     def stopped(self):
@@ -104,6 +118,9 @@ class SolverSettings(eqx.Module):
       that the tolerance is spent on the final pose (a further ~25 % fewer steps). The
       velocities near the stop are then only good to ~1e-4: for planning, which needs the
       landing, not for `simulate` users who read the final velocities (`plan_batch` sets it).
+    - `landing_control`: choose the steps on their estimated landing error, each step
+      moving the final pose by about `atol` (m, rad); the planners' certifying
+      re-simulation uses it (`_certify.CERTIFY`). Needs `stop_approach`.
     """
 
     solver: diffrax.AbstractSolver = diffrax.Tsit5()
@@ -113,12 +130,24 @@ class SolverSettings(eqx.Module):
     stop_speed: float = STOP_SPEED
     stop_approach: float | None = 0.8
     landing_errors: bool = eqx.field(default=False, static=True)
+    landing_control: bool = eqx.field(default=False, static=True)
+
+    def __check_init__(self):
+        if self.landing_control and self.stop_approach is None:
+            raise ValueError("landing_control needs the stop_approach controller (stop_approach=0.8)")
 
     def controller(self) -> diffrax.AbstractAdaptiveStepSizeController:
         pid = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
         if self.stop_approach is None:
             return pid
-        return StopApproach(pid, _speed_of, self.stop_approach, weighted=self.landing_errors)
+        return StopApproach(
+            pid,
+            _speed_of,
+            self.stop_approach,
+            weighted=self.landing_errors,
+            time_scale=_time_scale_of,
+            landing_control=self.landing_control,
+        )
 
 
 def integrate(
@@ -133,7 +162,8 @@ def integrate(
 ) -> diffrax.Solution:
     """Integrate from t = 0 to `t1` (in units of `time_scale`), ending at the stop event."""
     event = diffrax.Event(_stop_condition, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
-    saveat = diffrax.SaveAt(t1=True) if ts is None else diffrax.SaveAt(t1=True, ts=ts)
+    estimates = settings.stop_approach is not None  # `StopApproach` carries the landing error
+    saveat = diffrax.SaveAt(t1=True, ts=ts, controller_state=estimates)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
         settings.solver,
@@ -149,6 +179,14 @@ def integrate(
         max_steps=settings.max_steps,
         throw=False,
     )
+
+
+def landing_error(sol: diffrax.Solution) -> Float[Array, 3]:
+    """The estimated integration error of the final pose of `integrate`'s solution (see
+    `Trajectory.error`); inf when the controller makes no estimate."""
+    if sol.controller_state is None:
+        return jnp.full(3, jnp.inf)
+    return ERROR_MARGIN * sol.controller_state[2]
 
 
 def status_of(sol: diffrax.Solution, final_state) -> Int[Array, ""]:
@@ -229,6 +267,7 @@ def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajector
         stop_time=stop_time,
         status=status,
         steps=jnp.where(at_rest, 0, sol.stats["num_accepted_steps"]),
+        error=jnp.where(at_rest, 0.0, landing_error(sol)),
         ts=tsa,
         states=states,
     )

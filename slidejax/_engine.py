@@ -15,6 +15,7 @@ import threading
 import jax
 import numpy as np
 
+from . import _certify as _certify_mod
 from . import _cost, _lane_calls, _lane_host, _lanes, _warm
 from ._chunk import blank, solve_chunk
 from ._guess import ROUNDS
@@ -127,6 +128,54 @@ def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
         run.out["ode_solves"][src] += 4
 
 
+def _certify(payload, rows, goals_local, starts, chunk, threads, run):
+    """Certify the landings of the lanes' converged `rows` (`_certify`): one accurate
+    simulation each, then up to `CORRECTIONS` Newton-corrected ones for the rows it does not
+    certify, each pass a chunk at a time on `threads` threads over just those rows."""
+    host_body, _, config = payload
+    out = run.out
+    todo = rows[out["converged"][rows]]
+    v = _warm.velocity_start_frame(out["velocity"][todo], starts[todo])
+    jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
+    before = (v, pose)
+    for attempt in range(_certify_mod.CORRECTIONS + 1):
+        if todo.size == 0:
+            break
+
+        def one(idx, fix=attempt > 0):
+            pad = np.concatenate([idx, np.full(chunk - idx.size, idx[0])])
+            g, prior = goals_local[todo[pad]], (before[0][pad], before[1][pad])
+            fixing = np.full(chunk, fix)
+            point = (v[pad], jac[pad], pose[pad])
+            fields = _lane_calls.certify_rows(host_body, g, *point, prior, fixing, config)
+            return {k: x[: idx.size] for k, x in fields.items()}
+
+        parts = [np.arange(s, min(s + chunk, todo.size)) for s in range(0, todo.size, chunk)]
+        done = list(in_threads(one, parts, threads))
+        checks = {k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
+        _record_checks(out, todo, checks, starts, goals_local)
+        again = ~checks["certified"] & checks["stopped"]
+        # the secant's other end: this pass's inputs (the first pass's are not a check)
+        before = (v, pose) if attempt > 0 else (checks["velocity"], checks["pose"])
+        before = (before[0][again], before[1][again])
+        todo, v, pose = todo[again], checks["velocity"][again], checks["pose"][again]
+        jac = checks["jacobian"][again]
+
+
+def _record_checks(out, rows, checks, starts, goals_local):
+    """Write certifying simulations into the rows' `Plan` fields (world frame)."""
+    out["velocity"][rows] = _warm.velocity_world(checks["velocity"], starts[rows])
+    out["final_pose"][rows] = _warm.pose_world(checks["pose"], starts[rows])
+    miss, error = checks["pose"] - goals_local[rows], checks["error"]
+    dist = np.hypot(miss[:, 0], miss[:, 1]) + np.hypot(error[:, 0], error[:, 1])
+    out["residual"][rows] = np.maximum(dist, np.abs(miss[:, 2]) + error[:, 2])  # as `_certify.bound`
+    out["stop_time"][rows] = checks["stop_time"]
+    out["ode_solves"][rows] += 1
+    out["converged"][rows] = checks["certified"]
+    code = np.where(checks["certified"], PlanStatus.CONVERGED, PlanStatus.UNCERTIFIED)
+    out["status"][rows] = code.astype(np.int32)
+
+
 def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_waves, run):
     """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave).
 
@@ -203,6 +252,8 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
                 run.out["iterations"][failed] += tried
                 if run.stats is not None:
                     run.stats["retried"] += int(failed.size)
+        if lanes:
+            _certify(payload, rows, goals_local, starts, chunk, threads, run)
         if k < len(schedule) - 1 and not isinstance(config[0], (Newton, FDNewton)):
             _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run)
         solved = np.concatenate([solved, rows])

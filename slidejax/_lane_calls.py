@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _aot, _lanes
+from . import _aot, _certify, _lanes
 from ._planner import Plan
 
 PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
@@ -140,3 +140,33 @@ def exact_jacobians(body, goals_local, velocities, config):
             "lanes_jacobians", make, args, ("jacobian",), (repr(config), identity), fast_compile=False
         )
     return np.asarray(run(*args)["jacobian"])
+
+
+CHECK_FIELDS = tuple(_certify.Check.__dataclass_fields__)
+
+
+def certify_rows(body, goals_local, velocities, jacobians, poses, before, correct, config) -> dict:
+    """One `_certify.step` per row through `_aot`, for (k, ...) start-frame inputs: the
+    certifying simulation of `velocities`, first corrected from `poses` where `correct`
+    (`before` = the velocities and poses of the checks before, for the secant update)."""
+    leaves, rebuild, identity = _aot.split(body)
+    tol, settings = config[2], config[5]
+    settings = _certify.settings_for(tol) if settings is None else settings
+    rows = (goals_local, velocities, jacobians, poses, before[0], before[1])
+    args = (leaves, *(np.asarray(x, float) for x in rows), np.asarray(correct, bool))
+
+    def make():
+        def fn(leaves, g, v, jac, pose, v0, pose0, fix):
+            b = rebuild(leaves)
+
+            def one(g, v, jac, pose, v0, pose0, fix):
+                return _certify.step(b, g, v, jac, pose, (v0, pose0), fix, tol, settings)
+
+            one = jax.vmap(one)(g, v, jac, pose, v0, pose0, fix)
+            return {k: getattr(one, k) for k in CHECK_FIELDS}
+
+        return fn
+
+    with _LOCK:
+        run = _aot.compiled("certify", make, args, CHECK_FIELDS, (repr(tol), repr(settings), identity))
+    return {k: np.asarray(v) for k, v in run(*args).items()}

@@ -81,7 +81,7 @@ def wants_value(method, lane: Lane, step=None) -> Bool[Array, ""]:
 
 
 def _config_parts(config):
-    method, formulation, tol, max_iterations, settings = config
+    method, formulation, tol, max_iterations, settings, _ = config
     return method, FORMULATIONS[formulation](settings), tol, int(max_iterations)
 
 

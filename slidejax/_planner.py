@@ -17,6 +17,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from ._certify import certify
 from ._dynamics import SolverSettings, simulate
 from ._guess import ROUNDS, initial_guess, model_jacobian
 from ._residuals import (
@@ -130,10 +131,13 @@ def _implicit(settings):
 
 
 @eqx.filter_jit
-def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, settings, warm=None):
+def _plan(
+    body, goal, start, guess, method, formulation, tol, max_iterations, settings, warm=None, check=None
+):
     """One plan, traced. `warm` = (velocity, Jacobian of the final pose in it, use): a start
     frame warm start (from a solved neighbouring goal) that replaces the automatic guess
-    where `use` is true (one flag for a whole vmapped chunk, so `lax.cond` stays a branch)."""
+    where `use` is true (one flag for a whole vmapped chunk, so `lax.cond` stays a branch).
+    `check`: the settings of the certifying simulation (None: `_certify.settings_for(tol)`)."""
     residual = FORMULATIONS[formulation](settings)
     goal_local = to_start_frame(goal, start)
     sg_body, sg_goal = jax.lax.stop_gradient((body, goal_local))
@@ -174,47 +178,65 @@ def _plan(body, goal, start, guess, method, formulation, tol, max_iterations, se
     )
     state = sol.state
     v_star = residual.velocity(sol.value)
+    # the landing check, certified by an accurate simulation (and corrected where it misses)
+    pose_jacobian = state.jac * scale[:, None] if residual.n_unknowns == 3 else jnp.full((3, 3), jnp.nan)
+    check = certify(sg_body, sg_goal, v_star, pose_jacobian, tol, check)
+    v_star = jnp.where(solved(method, state), check.velocity, v_star)
     dyn, static = eqx.partition(body, eqx.is_inexact_array)
     v_local = _implicit(settings)(goal_local, dyn, static, v_star)
     velocity = velocity_to_world(v_local, start)
-    return outcome(method, tol, goal, start, sol.value, velocity, state, guess_solves, guess_steps)
+    return outcome(method, tol, goal, start, sol.value, velocity, state, guess_solves, guess_steps, check)
 
 
-def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_steps) -> Plan:
-    """The `Plan` of a finished root find: iterate y, world `velocity`, solver `state`.
+def solved(method, state) -> Bool[Array, ""]:
+    """Whether the root finder ended on a residual within its tolerance."""
+    return state.ok & (method.norm(state.f) <= method.atol)
 
-    The landing check. The solver's accepted iterate is y and its `Shot` is the simulation
-    of exactly y from the origin; the problem is invariant under rigid motions, so the same
-    slide from `start` is that pose moved onto the start frame. It is a simulation of the
-    returned velocity, not a second one.
+
+def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_steps, check=None) -> Plan:
+    """The `Plan` of a finished root find: iterate y, world `velocity`, solver `state`, and
+    the certifying `check` (`_certify.Check`) of the velocity.
+
+    The landing check is `check`'s simulation; the problem is invariant under rigid motions,
+    so the slide from `start` is its pose moved onto the start frame. Without `check` (the
+    lanes, whose engine certifies afterwards) it is the solver's last simulation, of exactly
+    y, and the status is provisional.
     """
     scale = tol.pose_scale()
     shot = state.aux
-    pose_local = shot.pose
+    if check is None:
+        pose_local, stop_time, ok, shots = shot.pose, shot.stop_time, shot.ok, 0
+    else:
+        pose_local, stop_time, ok, shots = check.pose, check.stop_time, check.stopped, check.shots
     pose = jnp.concatenate([start[:2] + rotation(start[2]) @ pose_local[:2], start[2:3] + pose_local[2:3]])
     error = jax.lax.stop_gradient(pose) - goal
     # d(final pose)/d(goal) = I at a landed plan: the pose follows the goal it lands on.
     final_pose = goal + jax.lax.stop_gradient(error)
-    landed = shot.ok & (state.count >= 0) & jnp.all(jnp.abs(error) <= scale)
-    solved = state.ok & (method.norm(state.f) <= method.atol)
+    if check is None:
+        landed, residual = jnp.all(jnp.abs(error) <= scale), jnp.max(jnp.abs(error))
+    else:  # the residual bounds the true landing error: the check's own error included
+        landed, residual = check.certified, jnp.max(check.bound(to_start_frame(goal, start)))
+    landed = ok & (state.count >= 0) & landed
+    missed = PlanStatus.NOT_LANDED if check is None else PlanStatus.UNCERTIFIED
+    is_solved = solved(method, state)
     code = jnp.where(
-        solved,
-        jnp.where(landed, PlanStatus.CONVERGED, PlanStatus.NOT_LANDED),
+        is_solved,
+        jnp.where(landed, PlanStatus.CONVERGED, missed),
         jnp.where(
             state.done,
             state.code,
             jnp.where(jnp.all(jnp.isfinite(y)), PlanStatus.MAX_ITERATIONS, PlanStatus.NONFINITE),
         ),
     )
-    code = jnp.where(~solved & (code == PlanStatus.CONVERGED), PlanStatus.MAX_ITERATIONS, code)
+    code = jnp.where(~is_solved & (code == PlanStatus.CONVERGED), PlanStatus.MAX_ITERATIONS, code)
     n = state.jac.shape[0]
     return Plan(
         velocity=velocity,
-        stop_time=jax.lax.stop_gradient(shot.stop_time),
+        stop_time=jax.lax.stop_gradient(stop_time),
         converged=code == PlanStatus.CONVERGED,
         iterations=state.count,
-        ode_solves=state.ode_solves + guess_solves,
-        residual=jnp.max(jnp.abs(error)),
+        ode_solves=state.ode_solves + guess_solves + shots,
+        residual=residual,
         status=code.astype(jnp.int32),
         final_pose=final_pose,
         history=state.history,
@@ -270,6 +292,7 @@ def plan(
     max_iterations: int = 40,
     settings: SolverSettings = SolverSettings(),
     guess_jacobian=None,
+    check_settings: SolverSettings | None = None,
 ) -> Plan:
     """Plan the initial velocity that slides `body` from `start` to rest at `goal`.
 
@@ -284,6 +307,8 @@ def plan(
       physics-based guess.
     - `tol`: `Tolerance(position=1e-6, angle=1e-6, velocity=1e-6)`.
     - `max_iterations`: cap on root-finder iterations.
+    - `check_settings`: ODE settings of the certifying re-simulation (default: Dopri8 with
+      steps chosen on their landing error, 3e-3 of the pose tolerance each; `_certify`).
     - `guess_jacobian`: with `guess` (3 numbers), d(final pose)/d(velocity) at the guess,
       world frame (e.g. `Plan.jacobian` of a solved neighbour, rotated): the initial
       Jacobian of `Broyden(initial_jacobian="given")` ("broyden_model"); a warm start.
@@ -322,15 +347,32 @@ def plan(
             jnp.asarray(True),
         )
         guess = None
-    return _plan(
-        body,
-        jnp.asarray(goal, dtype=float),
-        start,
-        guess,
-        solver,
-        formulation,
-        tol,
-        int(max_iterations),
-        settings,
-        warm,
-    )
+    inputs = (body, jnp.asarray(goal, dtype=float), start, guess, warm)
+    config = (solver, formulation, tol, int(max_iterations), settings, check_settings)
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(inputs)):
+        return _plan_compiled(*inputs, config)
+    body, goal, start, guess, warm = inputs
+    return _plan(body, goal, start, guess, *config[:5], warm, check_settings)
+
+
+PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
+
+
+def _plan_compiled(body, goal, start, guess, warm, config) -> Plan:
+    """`_plan` on concrete inputs, through a whole compiled executable (`_aot`): kept on
+    disk, so that another process plans without tracing or compiling."""
+    from . import _aot
+
+    leaves, rebuild, identity = _aot.split(body)
+    arrays = jax.tree_util.tree_map(np.asarray, (goal, start, guess, warm))
+    args = (leaves, *arrays)
+
+    def make():
+        def fn(leaves, goal, start, guess, warm):
+            p = _plan(rebuild(leaves), goal, start, guess, *config[:5], warm, config[5])
+            return {k: getattr(p, k) for k in PLAN_FIELDS}
+
+        return fn
+
+    run = _aot.compiled("plan_one", make, args, PLAN_FIELDS, (repr(config), identity))
+    return Plan(**run(*args))

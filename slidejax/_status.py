@@ -52,6 +52,7 @@ class PlanStatus(_Coded):
     NONFINITE = 3
     SINGULAR = 4
     NOT_LANDED = 5
+    UNCERTIFIED = 6
 
     @classmethod
     def _messages(cls):
@@ -62,4 +63,6 @@ class PlanStatus(_Coded):
             cls.NONFINITE: "not converged: the iterate became NaN or inf; give a better guess",
             cls.SINGULAR: "not converged: the Jacobian is singular here; try another guess or method",
             cls.NOT_LANDED: "not converged: re-simulating the answer missed the goal; tighten tolerances",
+            cls.UNCERTIFIED: "not converged: an accurate re-simulation could not certify the landing within "
+            "the tolerance, its error estimate included; loosen tol or give a better guess",
         }

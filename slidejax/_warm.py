@@ -33,6 +33,18 @@ def velocity_start_frame(velocity, starts):
     return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
 
 
+def velocity_world(velocity, starts):
+    """Start-frame velocities back in the world frame (`velocity_start_frame` undone)."""
+    c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
+    v = velocity
+    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
+
+
+def pose_world(pose, starts):
+    """Start-frame poses (slides from the origin) moved onto the world start poses."""
+    return starts + velocity_world(pose, starts)
+
+
 def waves(rows: np.ndarray, first: int, growth: float, seed: int = 0) -> list[np.ndarray]:
     """Split `rows` into waves: `first` rows, then growing by `growth` (the last takes the rest)."""
     order = rows[np.random.default_rng(seed).permutation(rows.size)]

@@ -60,9 +60,18 @@ def row(plan, i):
 
 
 def assert_same_plan(a, b, atol=1e-10):
-    """Equal to `atol` in m, rad, m/s and s; `history` is in units of the 1e-6 tolerance."""
+    """Equal to `atol` in m, rad, m/s and s; `history` is in units of the 1e-6 tolerance.
+    The certifying simulation's step choices follow the last bits of the arithmetic, which
+    differ between compilations: where it stops (`final_pose`, `stop_time`) agrees to 1e-8,
+    well within its error estimate, and `residual`, the miss plus that estimate (a bound on
+    the landing error), is within the tolerance for both wherever either converged."""
+    checked = {"final_pose": 1e-8, "stop_time": 1e-8}
     for name in FLOATS:
-        tol = atol / 1e-6 if name == "history" else atol
+        if name == "residual":
+            both = np.stack(np.broadcast_arrays(getattr(a, name), getattr(b, name)))
+            assert np.all((both <= 1e-6) | ~np.asarray(a.converged)), both
+            continue
+        tol = atol / 1e-6 if name == "history" else max(atol, checked.get(name, 0.0))
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=tol, err_msg=name)
     for name in INTS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -90,9 +99,9 @@ def test_newton_rows_equal_single_plans_through_both_pools(triangle):
         assert_same_plan(row(out, k), one, atol=1e-9)
         np.testing.assert_allclose(np.asarray(out.velocity)[k], one.velocity, rtol=0, atol=1e-10)
         # ROUNDS guess rounds (1 problem each), then iterations + 1 evaluations: 1 + 3
-        # problems in full, 1 by value
+        # problems in full, 1 by value; then the certifying check, 1 to 3 simulations
         full_cost = ROUNDS + 4 * (int(one.iterations) + 1)
-        by_value += (full_cost - int(one.ode_solves)) // 3
+        by_value += -(-(full_cost - int(one.ode_solves)) // 3)
     assert by_value > 0
 
 

@@ -112,10 +112,9 @@ def test_plan_properties(plan_rows, vertices, densities, mu, scale, goal, start,
     # Every plan converges from the automatic guess and lands, re-simulated independently.
     assert p.converged.all(), sj.PlanStatus.describe(p.status)
     assert np.all(np.abs(landed - np.asarray(goals)) <= 1e-6 * (1 + 1e-9))
+    # the residual bounds the landing error: the check's miss and its integration error
     assert np.all(p.residual <= 1e-6)
-    np.testing.assert_allclose(
-        p.residual, np.max(np.abs(p.final_pose - np.asarray(goals)), axis=1), atol=1e-15
-    )
+    assert np.all(p.residual >= np.max(np.abs(p.final_pose - np.asarray(goals)), axis=1) - 1e-15)
     # Rigid motion: the plan from a start pose is the plan from the origin, rotated by theta_0.
     for i, j, s in ((0, 1, start), (4, 5, other[1])):
         np.testing.assert_allclose(
