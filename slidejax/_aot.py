@@ -31,6 +31,7 @@ import hashlib
 import os
 import platform
 import re
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -52,6 +53,9 @@ CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 DEFAULT = object()  # `use_folder`'s default: the user's cache, as the environment says
 _FOLDER: list = [DEFAULT]  # where executables are kept (`use_folder`)
 _MEMO: dict = {}  # key -> executable, for repeated calls in one process
+_LOCKS: dict = {}  # key -> lock: two threads asking for one executable compile it once
+_GUARD = threading.Lock()
+_NAN_MODE = {"depth": 0, "saved": None}  # `checks_as_nan` across threads
 
 
 def use_folder(folder=DEFAULT) -> None:
@@ -136,13 +140,20 @@ def checks_as_nan():
     # equinox offers only the environment variable, read at its import. Its jitted check is
     # cached by its static arguments, which do not include the mode: a fresh one for our
     # traces keeps the user's checks and ours from being served each other's mode.
-    saved = errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit
-    errors.EQX_ON_ERROR = check_mode()
-    errors.branched_error_if_impl_jit = eqx.filter_jit(errors.branched_error_if_impl)
+    # Threads trace side by side (`_lane_calls.prefetch`): the first in sets, the last out restores.
+    with _GUARD:
+        if _NAN_MODE["depth"] == 0:
+            _NAN_MODE["saved"] = errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit
+            errors.EQX_ON_ERROR = check_mode()
+            errors.branched_error_if_impl_jit = eqx.filter_jit(errors.branched_error_if_impl)
+        _NAN_MODE["depth"] += 1
     try:
         yield
     finally:
-        errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit = saved
+        with _GUARD:
+            _NAN_MODE["depth"] -= 1
+            if _NAN_MODE["depth"] == 0:
+                errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit = _NAN_MODE["saved"]
 
 
 def _options(fast_compile: bool) -> dict:
@@ -212,12 +223,23 @@ def compiled(
 
     **Returns:** a callable taking arguments like `args` and returning the dict.
     """
-    from jax.experimental import serialize_executable as se
 
     options = _options(fast_compile)
     name_key = key(name, args, settings, options)
     if name_key in _MEMO:
         return _MEMO[name_key]
+    with _GUARD:
+        lock = _LOCKS.setdefault(name_key, threading.Lock())
+    with lock:
+        if name_key not in _MEMO:
+            _MEMO[name_key] = _load_or_compile(name_key, make, args, out_keys, options)
+    return _MEMO[name_key]
+
+
+def _load_or_compile(name_key, make, args, out_keys, options):
+    """The executable of `compiled`: loaded from the folder, else compiled (and written)."""
+    from jax.experimental import serialize_executable as se
+
     in_tree = jax.tree.structure((args, {}))
     out_tree = jax.tree.structure({k: 0 for k in out_keys})
     where = folder()

@@ -23,6 +23,7 @@ from ._pool import in_threads, in_workers
 from ._solvers import FDNewton, Newton
 from ._status import PlanStatus
 
+CHECK_WIDTH = 32  # rows per vmapped certifying call: narrow, since a call runs until its slowest row
 LANE_CALLS = (
     1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
 )
@@ -135,6 +136,9 @@ def _certify(payload, rows, goals_local, starts, chunk, threads, run):
     host_body, _, config = payload
     out = run.out
     todo = rows[out["converged"][rows]]
+    # rows of similar cost share a vmapped call: by the steps of their last loose simulation
+    todo = todo[np.argsort(_last_steps(out["steps"][todo]), kind="stable")]
+    chunk = CHECK_WIDTH
     v = _warm.velocity_start_frame(out["velocity"][todo], starts[todo])
     jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
     before = (v, pose)
@@ -160,6 +164,13 @@ def _certify(payload, rows, goals_local, starts, chunk, threads, run):
         before = (before[0][again], before[1][again])
         todo, v, pose = todo[again], checks["velocity"][again], checks["pose"][again]
         jac = checks["jacobian"][again]
+
+
+def _last_steps(steps):
+    """The ODE steps of each row's last evaluation (its last entry >= 0; 0 if none)."""
+    valid = steps >= 0
+    last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+    return np.where(valid.any(axis=1), steps[np.arange(steps.shape[0]), last], 0)
 
 
 def _record_checks(out, rows, checks, starts, goals_local):
@@ -196,6 +207,9 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
     lanes = (
         config[1] == "event" and workers <= 1 and mesh is None and not batched and _lanes.serves(config[0])
     )
+    if lanes:  # what the lanes will need after their first wave compiles beside them
+        exact = plan_waves is not None and not isinstance(config[0], (Newton, FDNewton))
+        _lane_calls.prefetch(host_body, config, CHECK_WIDTH, chunk if exact else None)
     lock = threading.Lock()
 
     def done(rows, fields):

@@ -23,7 +23,6 @@ from ._planner import Plan
 
 PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
 _KINDS = (("f", jnp.float64), ("i", jnp.int64), ("b", jnp.bool_))
-_LOCK = threading.Lock()  # two threads asking at once compile once
 PACKED = ("f", "i", "b")  # a pool's packed lanes
 POOL_KEYS = PACKED + ("phase", "want")  # and what the host reads: phases, next evaluation's kind
 
@@ -98,24 +97,23 @@ class LaneCalls:
 
             return fn
 
-        with _LOCK:
-            make = _aot.compiled("lanes_make", make_fn, (leaves, new), POOL_KEYS, settings[:-1])
-            # the first pool is also the example that shapes (and keys) the cycle
-            self.first = dict(make(leaves, new))
-            packed = {k: self.first[k] for k in PACKED}
-            keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
-            # A cycle that evaluates Jacobians (Newton's by forward mode, which fast compilation
-            # slows by a quarter; FD Newton's, n + 1 problems) is the hot code of its method and
-            # keeps XLA's defaults; a value cycle (Broyden's) runs ~5 % slower, for 1 s less compiling.
-            jacobians = _lanes.two_kinds(config[0]) and not value_only
-            self._cycle = _aot.compiled(
-                "lanes_cycle",
-                cycle_fn,
-                (leaves, packed, new, np.zeros(width, bool)),
-                keys,
-                settings,
-                fast_compile=not jacobians,
-            )
+        make = _aot.compiled("lanes_make", make_fn, (leaves, new), POOL_KEYS, settings[:-1])
+        # the first pool is also the example that shapes (and keys) the cycle
+        self.first = dict(make(leaves, new))
+        packed = {k: self.first[k] for k in PACKED}
+        keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
+        # A cycle that evaluates Jacobians (Newton's by forward mode, which fast compilation
+        # slows by a quarter; FD Newton's, n + 1 problems) is the hot code of its method and
+        # keeps XLA's defaults; a value cycle (Broyden's) runs ~5 % slower, for 1 s less compiling.
+        jacobians = _lanes.two_kinds(config[0]) and not value_only
+        self._cycle = _aot.compiled(
+            "lanes_cycle",
+            cycle_fn,
+            (leaves, packed, new, np.zeros(width, bool)),
+            keys,
+            settings,
+            fast_compile=not jacobians,
+        )
 
     def cycle(self, pool: dict, new, refill):
         """(plans after the cycle, the pool, ODE steps (calls, width))."""
@@ -124,10 +122,10 @@ class LaneCalls:
         return plans, {k: out[k] for k in POOL_KEYS}, out["steps"]
 
 
-def exact_jacobians(body, goals_local, velocities, config):
-    """`_lanes.jacobians_at` through `_aot`: (k, 3, 3) numpy, for (k, 3) inputs."""
+def _jacobians_executable(body, config, width: int):
+    """(run, leaves) of `_lanes.jacobians_at` for `width` rows."""
     leaves, rebuild, identity = _aot.split(body)
-    args = (leaves, np.asarray(goals_local, float), np.asarray(velocities, float))
+    example = (leaves, np.zeros((width, 3)), np.zeros((width, 3)))
 
     def make():
         def fn(leaves, g, v):
@@ -135,25 +133,28 @@ def exact_jacobians(body, goals_local, velocities, config):
 
         return fn
 
-    with _LOCK:
-        run = _aot.compiled(
-            "lanes_jacobians", make, args, ("jacobian",), (repr(config), identity), fast_compile=False
-        )
-    return np.asarray(run(*args)["jacobian"])
+    # forward mode, the hot code of the waves: XLA's own options (see `_aot.CPU_OPTIONS`)
+    key = (repr(config), identity)
+    run = _aot.compiled("lanes_jacobians", make, example, ("jacobian",), key, fast_compile=False)
+    return run, leaves
+
+
+def exact_jacobians(body, goals_local, velocities, config):
+    """`_lanes.jacobians_at` through `_aot`: (k, 3, 3) numpy, for (k, 3) inputs."""
+    run, leaves = _jacobians_executable(body, config, len(goals_local))
+    return np.asarray(run(leaves, np.asarray(goals_local, float), np.asarray(velocities, float))["jacobian"])
 
 
 CHECK_FIELDS = tuple(_certify.Check.__dataclass_fields__)
 
 
-def certify_rows(body, goals_local, velocities, jacobians, poses, before, correct, config) -> dict:
-    """One `_certify.step` per row through `_aot`, for (k, ...) start-frame inputs: the
-    certifying simulation of `velocities`, first corrected from `poses` where `correct`
-    (`before` = the velocities and poses of the checks before, for the secant update)."""
+def _certify_executable(body, config, width: int):
+    """(run, leaves) of `_certify.step` vmapped over `width` rows."""
     leaves, rebuild, identity = _aot.split(body)
     tol, settings = config[2], config[5]
     settings = _certify.settings_for(tol) if settings is None else settings
-    rows = (goals_local, velocities, jacobians, poses, before[0], before[1])
-    args = (leaves, *(np.asarray(x, float) for x in rows), np.asarray(correct, bool))
+    rows = np.zeros((width, 3))
+    example = (leaves, rows, rows, np.zeros((width, 3, 3)), rows, rows, rows, np.zeros(width, bool))
 
     def make():
         def fn(leaves, g, v, jac, pose, v0, pose0, fix):
@@ -167,6 +168,33 @@ def certify_rows(body, goals_local, velocities, jacobians, poses, before, correc
 
         return fn
 
-    with _LOCK:
-        run = _aot.compiled("certify", make, args, CHECK_FIELDS, (repr(tol), repr(settings), identity))
-    return {k: np.asarray(v) for k, v in run(*args).items()}
+    key = (repr(tol), repr(settings), identity)
+    return _aot.compiled("certify", make, example, CHECK_FIELDS, key), leaves
+
+
+def certify_rows(body, goals_local, velocities, jacobians, poses, before, correct, config) -> dict:
+    """One `_certify.step` per row through `_aot`, for (k, ...) start-frame inputs: the
+    certifying simulation of `velocities`, first corrected from `poses` where `correct`
+    (`before` = the velocities and poses of the checks before, for the secant update)."""
+    run, leaves = _certify_executable(body, config, len(goals_local))
+    rows = (goals_local, velocities, jacobians, poses, before[0], before[1])
+    out = run(leaves, *(np.asarray(x, float) for x in rows), np.asarray(correct, bool))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def prefetch(body, config, check_width: int, jacobian_width: int | None):
+    """Compile the certifying (and, for waves, the exact-Jacobian) executables on threads of
+    their own while the lanes compile theirs: independent programs compile side by side on
+    the cores. A failure here is left to the real call to raise."""
+
+    def build(fn, width):
+        try:
+            fn(body, config, width)
+        except Exception:  # noqa: BLE001 - the call that needs it compiles again and raises
+            pass
+
+    jobs = [(_certify_executable, check_width)]
+    if jacobian_width is not None:
+        jobs.append((_jacobians_executable, jacobian_width))
+    for fn, width in jobs:
+        threading.Thread(target=build, args=(fn, width), daemon=True).start()
