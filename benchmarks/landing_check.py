@@ -30,7 +30,6 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -45,7 +44,10 @@ import slidejax as sj
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 import independent as ind  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
 from cases import BODIES, DISTRIBUTIONS, SMOOTH, make_body, make_goals  # noqa: E402
+from provenance import commit, uptime  # noqa: E402
 
 PLANNERS = ("plan_batch", "plan")
 TOL = 1e-6  # sj.Tolerance() position and angle
@@ -189,21 +191,6 @@ def validate(log):
 
 
 # ---------------------------------------------------------------- reporting
-def git_commit():
-    def git(*a):
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-
-    head = git("rev-parse", "--short", "HEAD")
-    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-
-
-def uptime():
-    try:
-        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return ""
-
-
 def _e(x):
     return "-" if x is None else f"{x:.1e}"
 
@@ -299,7 +286,7 @@ def main(argv=None):
 
     res = dict(
         date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        commit=git_commit(),
+        commit=commit(),
         machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
         f"jax {jax.__version__} on {jax.devices()[0].platform}",
         load_start=list(os.getloadavg()),

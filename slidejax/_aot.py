@@ -32,6 +32,7 @@ import os
 import platform
 import re
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -56,6 +57,8 @@ _MEMO: dict = {}  # key -> executable, for repeated calls in one process
 _LOCKS: dict = {}  # key -> lock: two threads asking for one executable compile it once
 _GUARD = threading.Lock()
 _NAN_MODE = {"depth": 0, "saved": None}  # `checks_as_nan` across threads
+# key -> seconds spent tracing, lowering and compiling it in this process (or loading it)
+TIMINGS: dict = {}
 
 
 def use_folder(folder=DEFAULT) -> None:
@@ -246,11 +249,18 @@ def _load_or_compile(name_key, make, args, out_keys, options):
     path = None if where is None else where / f"{name_key}{_cache.SUFFIX}"
 
     def fresh():
+        t0 = time.perf_counter()
         with checks_as_nan():
-            lowered = jax.jit(make()).lower(*args)
-        return lowered, _compile(lowered, options)
+            traced = jax.jit(make()).trace(*args)
+            t1 = time.perf_counter()
+            lowered = traced.lower()
+        t2 = time.perf_counter()
+        executable = _compile(lowered, options)
+        TIMINGS[name_key] = dict(trace_s=t1 - t0, lower_s=t2 - t1, compile_s=time.perf_counter() - t2)
+        return lowered, executable
 
     # `read_trusted` vouches for the file before pickle sees it; None: missing or not trusted.
+    t_load = time.perf_counter()
     blob = _cache.read_trusted(path) if path is not None and _prepare_load() else None
     if blob is not None:
         try:
@@ -258,6 +268,7 @@ def _load_or_compile(name_key, make, args, out_keys, options):
         except Exception:  # a foreign file (another jaxlib) costs a compilation, never the run
             loaded = None
         if loaded is not None:
+            TIMINGS[name_key] = dict(load_s=time.perf_counter() - t_load)
             _MEMO[name_key] = _checked(loaded, path, fresh, name_key)
             return _MEMO[name_key]
         with contextlib.suppress(OSError):

@@ -47,20 +47,23 @@ class Plan(eqx.Module):
     """A planned initial velocity.
 
     **Fields:** `velocity` (Xd0, Yd0, w0) world frame; `stop_time`; `converged` (it lands on
-    the goal within tolerance when re-simulated from the start); `iterations`; `ode_solves`
-    (initial-value problems: each residual, each Jacobian column or finite difference, the
-    automatic guess's and the final check's); `residual`, max |final pose - goal| (m, rad)
-    of the check; `status` (a `PlanStatus` code, `.message` reads it); `final_pose` of the
-    check; `history` (max |scaled residual| per iteration) and `iterates` (the unknowns per
-    iteration, start frame), NaN past the last iteration; `jacobian`, the root finder's
-    last Jacobian of the final pose (and for tpbv the speed) in the unknowns, start frame
-    (exact for Newton, at its last full evaluation: one converged step before the answer
-    when the last trial was a value trial; the secant estimate for Broyden); `steps`, the
-    ODE steps of each guess round and then of each iteration's evaluation (-1 past the last).
+    the goal within tolerance, certified by an accurate re-simulation with its own error
+    estimate included, `_certify`); `iterations`; `ode_solves` (initial-value problems: each
+    residual, each Jacobian column or finite difference, the automatic guess's, and the
+    certifying check's); `residual`, a bound on the landing error (m, rad): the larger of the
+    distance to the goal plus its error estimate and the angle miss plus its error estimate;
+    `status` (a `PlanStatus` code, `.message` reads it); `final_pose` of the check; `history`
+    (max |scaled residual| per iteration) and `iterates` (the unknowns per iteration, start
+    frame), NaN past the last iteration; `jacobian`, the root finder's last Jacobian of the
+    final pose (and for tpbv the speed) in the unknowns, start frame (exact for Newton, at its
+    last full evaluation: one converged step before the answer when the last trial was a value
+    trial; the secant estimate for Broyden); `steps`, the ODE steps of each guess round and
+    then of each iteration's evaluation (-1 past the last).
 
-    The landing check is the simulation of the returned velocity that the root finder ran
-    last (moved from the origin onto the start pose, the motion being invariant under rigid
-    motions), so `ode_solves` counts no extra problem for it.
+    The root finder iterates on fast simulations; the certifying check re-simulates its answer
+    (Dopri8, steps chosen on their landing error) from the origin and moves it onto the start
+    pose, the motion being invariant under rigid motions. Where it misses, the velocity is
+    corrected (Newton steps) and checked again; a plan it cannot certify is UNCERTIFIED.
     """
 
     velocity: Float[Array, 3]
