@@ -9,9 +9,11 @@ their landing error, `SolverSettings.landing_control`) that also estimates its o
 
     |final pose - goal| + error estimate <= tolerance.
 
-Where the accurate simulation misses, the velocity is corrected by one Newton step with the
-solver's Jacobian (updated by the secant of the checks so far, eq. (34)) and simulated again,
-up to `CORRECTIONS` times; a plan that still cannot be
+Where the accurate simulation misses, the velocity is corrected by a Newton step with the
+solver's Jacobian and simulated again, up to `CORRECTIONS` times. Each step starts from the
+best check so far, with the Jacobian updated by the secant between it and the latest other
+check (eq. (34)): a step that made things worse still teaches the Jacobian, and is not
+taken from. A plan that still cannot be
 certified gets `PlanStatus.UNCERTIFIED`. `plan` runs the loop inside its traced function
 (`certify`); `plan_batch`'s lanes run one vmapped pass per correction over the rows that
 need it (`step`), so that a chunk is not held to its slowest row.
@@ -36,7 +38,7 @@ from ._status import SimulationStatus
 # with a landing error 10x smaller); `atol` is set per tolerance by `settings_for`.
 CERTIFY = SolverSettings(solver=diffrax.Dopri8(), rtol=3e-9, atol=3e-9, max_steps=4096, landing_control=True)
 STEP_SHARE = 3e-3  # each step may move the landing by this share of the pose tolerance
-CORRECTIONS = 3
+CORRECTIONS = 4
 
 
 def settings_for(tol, settings: SolverSettings = CERTIFY) -> SolverSettings:
@@ -53,7 +55,8 @@ class Check(eqx.Module):
     **Fields:** `velocity` (corrected, if it had to be), `pose` where it stops, `stop_time`,
     `error` (the integration error estimate of `pose`), `stopped`, `certified`, `shots`
     (simulations run), `steps` (ODE steps of the last), `jacobian` (of the pose in the
-    velocity, as the last correction used it).
+    velocity, as the last correction used it), `miss` (the larger of the two `bound`s, in
+    units of their tolerances: certified at <= 1).
     """
 
     velocity: Float[Array, 3]
@@ -65,6 +68,7 @@ class Check(eqx.Module):
     shots: Int[Array, ""]
     steps: Int[Array, ""]
     jacobian: Float[Array, "3 3"]
+    miss: Float[Array, ""]
 
     def bound(self, goal_local):
         """(distance, angle) bounds on the true landing error: |pose - goal| + error, the
@@ -92,11 +96,12 @@ def step(body, goal_local, velocity, jac, pose, before, correct, tol, settings) 
     v = jnp.where(correct & jnp.all(jnp.isfinite(newton)), velocity - newton, velocity)
     traj = simulate(body, v, settings=settings, adjoint=diffrax.ForwardMode())
     stopped = traj.status == SimulationStatus.STOPPED
-    within = bound(traj.final_pose, traj.error, goal_local) <= jnp.stack([tol.position, tol.angle])
-    certified = stopped & jnp.all(within)
+    miss = jnp.max(bound(traj.final_pose, traj.error, goal_local) / jnp.stack([tol.position, tol.angle]))
+    miss = jnp.where(stopped & jnp.isfinite(miss), miss, jnp.inf)
+    certified = miss <= 1.0
     one = jnp.asarray(1, jnp.int32)
     steps = traj.steps.astype(jnp.int32)
-    return Check(v, traj.final_pose, traj.stop_time, traj.error, stopped, certified, one, steps, jac)
+    return Check(v, traj.final_pose, traj.stop_time, traj.error, stopped, certified, one, steps, jac, miss)
 
 
 def certify(body, goal_local, velocity, jac, tol, settings=None, corrections: int = CORRECTIONS) -> Check:
@@ -106,12 +111,24 @@ def certify(body, goal_local, velocity, jac, tol, settings=None, corrections: in
     first = step(body, goal_local, velocity, jac, goal_local, (velocity, goal_local), False, tol, settings)
 
     def more(carry):
-        check, _ = carry
-        return ~check.certified & check.stopped & (check.shots <= corrections)
+        best, _ = carry
+        return ~best.certified & best.stopped & (best.shots <= corrections)
 
     def again(carry):
-        check, before = carry
-        new = step(body, goal_local, check.velocity, check.jacobian, check.pose, before, True, tol, settings)
-        return eqx.tree_at(lambda c: c.shots, new, check.shots + 1), (check.velocity, check.pose)
+        best, other = carry
+        new = step(body, goal_local, best.velocity, best.jacobian, best.pose, other, True, tol, settings)
+        return keep_best(best, new)
 
     return jax.lax.while_loop(more, again, (first, (first.velocity, first.pose)))[0]
+
+
+def keep_best(best: Check, new: Check):
+    """(the better of two checks, with the new Jacobian and both shots counted; the other
+    one's (velocity, pose), the secant's far end for the next step)."""
+    better = new.miss < best.miss
+    chosen = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, best)
+    chosen = eqx.tree_at(lambda c: (c.jacobian, c.shots), chosen, (new.jacobian, best.shots + new.shots))
+    other = jax.tree_util.tree_map(
+        lambda a, b: jnp.where(better, a, b), (best.velocity, best.pose), (new.velocity, new.pose)
+    )
+    return chosen, other

@@ -132,38 +132,66 @@ def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
 def _certify(payload, rows, goals_local, starts, chunk, threads, run):
     """Certify the landings of the lanes' converged `rows` (`_certify`): one accurate
     simulation each, then up to `CORRECTIONS` Newton-corrected ones for the rows it does not
-    certify, each pass a chunk at a time on `threads` threads over just those rows."""
+    certify, each pass a chunk at a time on `threads` threads over just those rows. Broyden's
+    secant Jacobian can be far off on a spin-heavy slide, so the corrections start from the
+    exact one (`chunk` rows per call)."""
     host_body, _, config = payload
     out = run.out
-    todo = rows[out["converged"][rows]]
+    # the solved rows: the lanes' own landing check is provisional (CONVERGED or NOT_LANDED)
+    todo = rows[out["converged"][rows] | (out["status"][rows] == PlanStatus.NOT_LANDED)]
     # rows of similar cost share a vmapped call: by the steps of their last loose simulation
     todo = todo[np.argsort(_last_steps(out["steps"][todo]), kind="stable")]
-    chunk = CHECK_WIDTH
+    width = CHECK_WIDTH
     v = _warm.velocity_start_frame(out["velocity"][todo], starts[todo])
     jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
-    before = (v, pose)
+    before, best = (v, pose), None  # the secant's far end; the best checks so far
     for attempt in range(_certify_mod.CORRECTIONS + 1):
         if todo.size == 0:
             break
 
+        if attempt == 1 and not _lanes.two_kinds(config[0]):
+            jac = _jacobians(host_body, goals_local[todo], v, config, chunk, threads)
+            out["ode_solves"][todo] += 4  # 1 + 3 problems each, by forward mode
+
         def one(idx, fix=attempt > 0):
-            pad = np.concatenate([idx, np.full(chunk - idx.size, idx[0])])
+            pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
             g, prior = goals_local[todo[pad]], (before[0][pad], before[1][pad])
-            fixing = np.full(chunk, fix)
+            fixing = np.full(width, fix)
             point = (v[pad], jac[pad], pose[pad])
             fields = _lane_calls.certify_rows(host_body, g, *point, prior, fixing, config)
             return {k: x[: idx.size] for k, x in fields.items()}
 
-        parts = [np.arange(s, min(s + chunk, todo.size)) for s in range(0, todo.size, chunk)]
+        parts = [np.arange(s, min(s + width, todo.size)) for s in range(0, todo.size, width)]
         done = list(in_threads(one, parts, threads))
-        checks = {k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
-        _record_checks(out, todo, checks, starts, goals_local)
-        again = ~checks["certified"] & checks["stopped"]
-        # the secant's other end: this pass's inputs (the first pass's are not a check)
-        before = (v, pose) if attempt > 0 else (checks["velocity"], checks["pose"])
+        new = {k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
+        if best is None:
+            best, before = new, (new["velocity"], new["pose"])
+        else:  # as `_certify.keep_best`
+            better = new["miss"] < best["miss"]
+            other = {k: np.where(_col(better, best[k]), best[k], new[k]) for k in ("velocity", "pose")}
+            best = {k: np.where(_col(better, new[k]), new[k], best[k]) for k in new}
+            best["jacobian"], before = new["jacobian"], (other["velocity"], other["pose"])
+        _record_checks(out, todo, best, starts, goals_local)
+        again = ~best["certified"] & best["stopped"]
+        best = {k: x[again] for k, x in best.items()}
         before = (before[0][again], before[1][again])
-        todo, v, pose = todo[again], checks["velocity"][again], checks["pose"][again]
-        jac = checks["jacobian"][again]
+        todo, v, pose, jac = todo[again], best["velocity"], best["pose"], best["jacobian"]
+
+
+def _jacobians(host_body, goals_local, velocities, config, chunk, threads):
+    """Exact Jacobians of the final pose at start-frame `velocities`, `chunk` rows a call."""
+
+    def one(idx):
+        pad = np.concatenate([idx, np.full(chunk - idx.size, idx[0])])
+        return _lane_calls.exact_jacobians(host_body, goals_local[pad], velocities[pad], config)[: idx.size]
+
+    parts = [np.arange(s, min(s + chunk, len(velocities))) for s in range(0, len(velocities), chunk)]
+    return np.concatenate(list(in_threads(one, parts, threads)))
+
+
+def _col(flags, like):
+    """`flags` (k,) shaped to broadcast against `like` (k, ...)."""
+    return flags.reshape((-1,) + (1,) * (like.ndim - 1))
 
 
 def _last_steps(steps):
@@ -181,7 +209,7 @@ def _record_checks(out, rows, checks, starts, goals_local):
     dist = np.hypot(miss[:, 0], miss[:, 1]) + np.hypot(error[:, 0], error[:, 1])
     out["residual"][rows] = np.maximum(dist, np.abs(miss[:, 2]) + error[:, 2])  # as `_certify.bound`
     out["stop_time"][rows] = checks["stop_time"]
-    out["ode_solves"][rows] += 1
+    out["ode_solves"][rows] += 1  # each pass is one more simulation, kept or not
     out["converged"][rows] = checks["certified"]
     code = np.where(checks["certified"], PlanStatus.CONVERGED, PlanStatus.UNCERTIFIED)
     out["status"][rows] = code.astype(np.int32)
