@@ -19,9 +19,16 @@ lands within tolerance, which is the planner's own stopping rule.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import root
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+# sum_e rho_e n_e L_e and (1/3) sum_e rho_e h_e L_e, L_e = int_e |r - c| ds (see EdgeIntegrals)
+from independent import edge_integrals as _edge_integrals  # noqa: E402
 
 
 def body_to_numpy(body) -> dict:
@@ -44,24 +51,6 @@ def body_to_numpy(body) -> dict:
     # the guess's spin deceleration, int rho |r| dA, on this body's own cloud (as slidejax's)
     out["spin_moment"] = float(np.sum(np.asarray(body.node_mass) * np.hypot(*np.asarray(body.nodes).T)))
     return out
-
-
-def _edge_integrals(edges, density, c):
-    """sum_e rho_e n_e L_e and (1/3) sum_e rho_e h_e L_e, L_e = int_e |r - c| ds (see EdgeIntegrals)."""
-    a, b = edges[:, 0, :] - c, edges[:, 1, :] - c
-    d = b - a
-    length = np.hypot(d[:, 0], d[:, 1])
-    t = d / length[:, None]
-    n = np.stack([t[:, 1], -t[:, 0]], axis=-1)
-    x1 = np.sum(a * t, axis=-1)
-    x2 = x1 + length
-    h = np.sum(a * n, axis=-1)
-    r1, r2 = np.sqrt(x1**2 + h**2), np.sqrt(x2**2 + h**2)
-    ah = np.abs(h)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_term = np.where(ah > 0, h**2 * (np.arcsinh(x2 / ah) - np.arcsinh(x1 / ah)), 0.0)
-    line = 0.5 * (x2 * r2 - x1 * r1 + log_term)
-    return np.sum((density * line)[:, None] * n, axis=0), np.sum(density * h * line) / 3.0
 
 
 def accelerations(b, theta, v):
