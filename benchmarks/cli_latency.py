@@ -24,6 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).parent))
+from provenance import commit, uptime  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 
@@ -92,13 +95,15 @@ def main():
     finally:
         shutil.rmtree(work, ignore_errors=True)
     meta = {"cpus": os.cpu_count(), "python": sys.version.split()[0], "repeats": args.repeats}
+    meta.update(commit=commit(), uptime=uptime())
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "cli_latency.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1))
     lines = [
         "# CLI latency",
         "",
         f"{meta['cpus']} CPUs; warm = best of "
-        f"{args.repeats} runs, each a fresh process. CPU = user + sys of that process.",
+        f"{args.repeats} runs, each a fresh process. CPU = user + sys of that process. "
+        f"Commit {meta['commit']}; `uptime` at the end: {meta['uptime']}.",
         "",
         "| command | cold wall (s) | warm wall (s) | warm CPU (s) | load (1 min) |",
         "|---|---:|---:|---:|---:|",

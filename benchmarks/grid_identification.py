@@ -17,13 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
+import sys
 
 import jax.numpy as jnp
 import numpy as np
 
 import slidejax as sj
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from provenance import commit, uptime  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 RHO = np.array([[120.0, 200.0, 160.0], [260.0, 180.0, 300.0], [140.0, 220.0, 240.0]])
@@ -54,7 +57,7 @@ def main():
         mu=0.45, region_density=jnp.asarray(RHO.ravel() * np.exp(rng.uniform(-0.2, 0.2, 9)))
     )
     fit_args = dict(params=PARAMS, steps=0, refine_steps=40, frame="as_given", mass=float(truth.mass))
-    out = {"meta": {"trials": k, "repeats": args.repeats, "uptime": os.popen("uptime").read().strip()}}
+    out = {"meta": {"trials": k, "repeats": args.repeats, "uptime": uptime(), "commit": commit()}}
     for name, obs in observe.items():
         at_truth = sj.identify(truth, velocities, obs(poses), **ev).identifiability
         clean = sj.identify(guess, velocities, obs(poses), **fit_args)
@@ -85,7 +88,7 @@ def main():
         "# 3 x 3 grid and mu from slides: trajectories vs rest poses",
         "",
         f"{k} slides, as-given frame, 50 Hz; noise 2 mm / 0.01 rad on every pose, {args.repeats} repeats. "
-        f"Load: `{out['meta']['uptime']}`.",
+        f"Commit {out['meta']['commit']}. Load: `{out['meta']['uptime']}`.",
         "",
         "| observations | rank | cond(J) | smallest sv | noise-free mu err | noise-free max density err "
         "| noisy RMS mu err | noisy RMS density err (mean over cells) "

@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import pathlib
+import sys
 import time
 
 import jax
@@ -30,6 +31,9 @@ import numpy as np
 
 import slidejax as sj
 from slidejax._friction._limit_surface import exact_wrenches
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from provenance import commit  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 EXAMPLES = pathlib.Path(sj.__file__).parent / "examples"
@@ -115,6 +119,7 @@ def write(rows, landing, surfaces, args, load):
     out.mkdir(exist_ok=True)
     hist = {b: {m: np.asarray(x).tolist() for m, x in land.items()} for b, land in landing.items()}
     meta = {"goals": args.goals, "velocities": args.velocities, "uptime": load, "cpus": os.cpu_count()}
+    meta["commit"] = commit()
     (out / "limit_surface_vs_exact.json").write_text(
         json.dumps({"meta": meta, "rows": rows, "surfaces": surfaces, "landing": hist})
     )
@@ -122,7 +127,8 @@ def write(rows, landing, surfaces, args, load):
         "# Limit surfaces vs exact friction",
         "",
         f"{args.goals} random goals and {args.velocities} random initial velocities per body "
-        f"(1000 goals were asked for; this shared 2-core machine fits {args.goals}). Load: `{load}`.",
+        f"(1000 goals were asked for; this shared 2-core machine fits {args.goals}). "
+        f"Commit {meta['commit']}. Load: `{load}`.",
         "Wrench error: |u - u_exact|, u = -(F, T/L)/(mu g m) (|u| <= 1), fit samples / held-out. "
         "Forward: final pose, model vs exact, same velocity (median / max, m and rad). Landing: the "
         "plan of each model re-simulated with exact friction (median / max over converged plans). "
