@@ -179,8 +179,9 @@ def _parser() -> argparse.ArgumentParser:
         "X0,Y0,theta0) or .npy (N, 3) file. Results are saved chunk by chunk; after "
         "an interruption, the same command with --resume continues where it stopped.",
         epilog="Output columns: X,Y,theta (the goal), vx,vy,w (the planned velocity), stop_time, "
-        "converged (true/false), iterations, ode_solves, residual (max |final pose - goal|), status "
-        "(CONVERGED, MAX_ITERATIONS, SIMULATION_FAILED, NONFINITE, SINGULAR or NOT_LANDED).",
+        "converged (true/false), iterations, ode_solves, residual (a bound on the landing error: the "
+        "certifying check's miss plus its error estimate), status (CONVERGED, MAX_ITERATIONS, "
+        "SIMULATION_FAILED, NONFINITE, SINGULAR, NOT_LANDED or UNCERTIFIED).",
     )
     p.add_argument("--body", required=True, metavar="BODY", help=body_help)
     p.add_argument("--goals", type=Path, required=True, help="CSV (header X,Y,theta) or .npy (N, 3)")
