@@ -117,16 +117,9 @@ def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
     a chunk at a time on `threads` threads: the next wave waits for them."""
     host_body, _, config = payload
     rows = rows[run.out["converged"][rows]]
-
-    def one(src):
-        pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
-        v = _warm.velocity_start_frame(run.out["velocity"][src[pad]], starts[src[pad]])
-        return _lane_calls.exact_jacobians(host_body, goals_local[src[pad]], v, config)[: src.size]
-
-    spans = [rows[s : s + chunk] for s in range(0, rows.size, chunk)]
-    for src, jac in zip(spans, in_threads(one, spans, threads)):
-        run.out["jacobian"][src] = jac
-        run.out["ode_solves"][src] += 4
+    v = _warm.velocity_start_frame(run.out["velocity"][rows], starts[rows])
+    run.out["jacobian"][rows] = _jacobians(host_body, goals_local[rows], v, config, chunk, threads)
+    run.out["ode_solves"][rows] += 4
 
 
 def _certify(payload, rows, goals_local, starts, chunk, threads, run):
@@ -186,7 +179,7 @@ def _jacobians(host_body, goals_local, velocities, config, chunk, threads):
         return _lane_calls.exact_jacobians(host_body, goals_local[pad], velocities[pad], config)[: idx.size]
 
     parts = [np.arange(s, min(s + chunk, len(velocities))) for s in range(0, len(velocities), chunk)]
-    return np.concatenate(list(in_threads(one, parts, threads)))
+    return np.concatenate([np.zeros((0, 3, 3)), *in_threads(one, parts, threads)])
 
 
 def _col(flags, like):
