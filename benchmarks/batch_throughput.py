@@ -18,7 +18,7 @@ square at any angle, slides 0.02-5 m log-uniform in length, turns -8..8 rad. Pos
 Fresh processes (`fresh_process`): `import slidejax`, the body and one `plan_batch` of 1,000
 goals of each distribution, end to end, with an empty cache folder and again with the folder
 the first filled; and the trace, lower and compile (or load) seconds of each executable
-(`slidejax._aot.TIMINGS`). For each run: plans/s, mean initial-value problems (IVPs) per plan
+(`slidejax._compiled._aot.TIMINGS`). For each run: plans/s, mean initial-value problems (IVPs) per plan
 as `Plan.ode_solves` counts them, iterations, lane utilisation (useful / executed ODE steps),
 converged share, the largest landing bound of the plans' own checks, and for 100 random
 converged plans the landing error when re-simulated by an integrator independent of diffrax
@@ -48,7 +48,7 @@ import jax
 import numpy as np
 
 import slidejax as sj
-from slidejax import _aot
+from slidejax._compiled import _aot
 
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
@@ -60,7 +60,7 @@ from scipy_baseline import body_to_numpy, plan_scipy  # noqa: E402
 EXAMPLES = Path(sj.__file__).parent / "examples"
 CASES = Path(__file__).parent.parent / "tests"
 OUT = Path(__file__).parent / "results"
-ROUNDS = 2  # automatic guess rounds per plan (slidejax._planner.ROUNDS)
+ROUNDS = 2  # automatic guess rounds per plan (slidejax._plan._planner.ROUNDS)
 
 
 KINDS = ("benchmark", "broad")
@@ -141,7 +141,7 @@ t0 = time.perf_counter()
 sys.path.insert(0, sys.argv[4])
 import numpy as np
 import slidejax as sj
-from slidejax import _aot
+from slidejax._compiled import _aot
 from cases import make_goals
 body = sj.load_body(sys.argv[1])
 goals, starts = make_goals(sys.argv[2], int(sys.argv[3]), np.random.default_rng(7))

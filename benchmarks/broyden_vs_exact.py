@@ -30,9 +30,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import slidejax as sj
-from slidejax._planner import _plan, _resolve_method, initial_guess
-from slidejax._reproduce import pad_nodes
-from slidejax._residuals import Tolerance
+from slidejax._cli._reproduce import pad_nodes
+from slidejax._plan._planner import _plan, _resolve_method, initial_guess
+from slidejax._solver._residuals import Tolerance
 
 sys.path.insert(0, str(Path(__file__).parent))
 from provenance import commit, uptime  # noqa: E402

@@ -3,59 +3,88 @@
 Follows Li & Payandeh, "Planning Velocities of Free Sliding Objects for Dynamic
 Manipulation". Planning needs float64, so importing slidejax turns on `jax_enable_x64`.
 
-Public names are loaded on first use (PEP 562): `import slidejax` costs only jax, and the
-command line loads only the modules a command needs.
+Public names are loaded on first use (PEP 562), so `import slidejax` costs only jax and the
+command line loads only the modules a command needs. Type checkers and IDEs read the same
+names from the explicit imports under `TYPE_CHECKING`.
 """
 
 import importlib as _importlib
+from typing import TYPE_CHECKING
 
 import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-# public name -> private module that defines it
+if TYPE_CHECKING:  # the same names, for type checkers and IDEs (`X as X` marks a re-export)
+    from ._batch import plan_batch as plan_batch
+    from ._batch import stack_bodies as stack_bodies
+    from ._body import Body as Body
+    from ._cli import ResultWriter as ResultWriter
+    from ._cli._io import load_body as load_body
+    from ._cli._io import read_goals as read_goals
+    from ._dynamics import SolverSettings as SolverSettings
+    from ._dynamics import Trajectory as Trajectory
+    from ._dynamics import simulate as simulate
+    from ._friction import AbstractFriction as AbstractFriction
+    from ._friction import CentredRule as CentredRule
+    from ._friction import EdgeIntegrals as EdgeIntegrals
+    from ._friction import GaussQuadrature as GaussQuadrature
+    from ._friction import LimitSurface as LimitSurface
+    from ._friction import PointSupports as PointSupports
+    from ._friction import friction as friction
+    from ._plan import Plan as Plan
+    from ._plan import initial_guess as initial_guess
+    from ._plan import plan as plan
+    from ._research import Identifiability as Identifiability
+    from ._research import IdentifyResult as IdentifyResult
+    from ._research import RobustPlan as RobustPlan
+    from ._research import Sensitivity as Sensitivity
+    from ._research import identify as identify
+    from ._research import plan_robust as plan_robust
+    from ._research import sensitivity as sensitivity
+    from ._solver import BoundaryValueResidual as BoundaryValueResidual
+    from ._solver import Broyden as Broyden
+    from ._solver import EventResidual as EventResidual
+    from ._solver import FDNewton as FDNewton
+    from ._solver import Newton as Newton
+    from ._solver import Tolerance as Tolerance
+    from ._status import PlanStatus as PlanStatus
+    from ._status import SimulationStatus as SimulationStatus
+    from ._strike import Strike as Strike
+    from ._strike import StrikePlan as StrikePlan
+    from ._strike import StrikeStatus as StrikeStatus
+    from ._strike import plan_strike as plan_strike
+    from ._strike import strike_boundary as strike_boundary
+    from ._strike import strike_for_velocity as strike_for_velocity
+    from ._strike import strike_velocity as strike_velocity
+
+# public name -> the module that defines it (loaded on first use)
 _EXPORTS = {
-    "plan_batch": "_batch",
-    "stack_bodies": "_batch",
+    **dict.fromkeys(["plan_batch", "stack_bodies"], "_batch"),
     "Body": "_body",
-    "SolverSettings": "_dynamics",
-    "Trajectory": "_dynamics",
-    "simulate": "_dynamics",
-    "AbstractFriction": "_friction",
-    "CentredRule": "_friction",
-    "EdgeIntegrals": "_friction",
-    "GaussQuadrature": "_friction",
-    "LimitSurface": "_friction",
-    "PointSupports": "_friction",
-    "friction": "_friction",
-    "Identifiability": "_identifiability",
-    "IdentifyResult": "_identify",
-    "identify": "_identify",
-    "ResultWriter": "_writer",
-    "load_body": "_io",
-    "read_goals": "_io",
-    "Plan": "_planner",
-    "initial_guess": "_planner",
-    "plan": "_planner",
-    "BoundaryValueResidual": "_residuals",
-    "EventResidual": "_residuals",
-    "Tolerance": "_residuals",
-    "RobustPlan": "_robust",
-    "plan_robust": "_robust",
-    "Sensitivity": "_sensitivity",
-    "sensitivity": "_sensitivity",
-    "Broyden": "_solvers",
-    "FDNewton": "_solvers",
-    "Newton": "_solvers",
-    "PlanStatus": "_status",
-    "SimulationStatus": "_status",
-    "Strike": "_strike",
-    "StrikeStatus": "_strike",
-    "strike_boundary": "_strike",
-    "strike_for_velocity": "_strike",
-    "strike_velocity": "_strike",
-    "StrikePlan": "_strike_plan",
-    "plan_strike": "_strike_plan",
+    **dict.fromkeys(["ResultWriter"], "_cli._writer"),
+    **dict.fromkeys(["load_body", "read_goals"], "_cli._io"),
+    **dict.fromkeys(["SolverSettings", "Trajectory", "simulate"], "_dynamics"),
+    **dict.fromkeys(
+        ["AbstractFriction", "CentredRule", "EdgeIntegrals", "GaussQuadrature", "LimitSurface"]
+        + ["PointSupports", "friction"],
+        "_friction",
+    ),
+    **dict.fromkeys(["Plan", "initial_guess", "plan"], "_plan"),
+    **dict.fromkeys(
+        ["Identifiability", "IdentifyResult", "RobustPlan", "Sensitivity", "identify"]
+        + ["plan_robust", "sensitivity"],
+        "_research",
+    ),
+    **dict.fromkeys(
+        ["BoundaryValueResidual", "Broyden", "EventResidual", "FDNewton", "Newton", "Tolerance"], "_solver"
+    ),
+    **dict.fromkeys(["PlanStatus", "SimulationStatus"], "_status"),
+    **dict.fromkeys(
+        ["Strike", "StrikePlan", "StrikeStatus", "plan_strike", "strike_boundary"]
+        + ["strike_for_velocity", "strike_velocity"],
+        "_strike",
+    ),
 }
 __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"

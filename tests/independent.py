@@ -205,7 +205,7 @@ def accelerations(ref, theta, v):
 
 
 def time_bound(ref, velocity):
-    """slidejax._dynamics.time_bound: the proven upper bound on the stopping time."""
+    """slidejax._dynamics._simulate.time_bound: the proven upper bound on the stopping time."""
     l = np.sqrt(ref["inertia"] / ref["mass"])
     s0 = np.sqrt(max(velocity[0] ** 2 + velocity[1] ** 2 + (l * velocity[2]) ** 2, 1e-300))
     return 1.5 * np.sqrt(2.0) * ref["radius"] / l * s0 / (ref["mu"] * ref["g"]) + 1e-3

@@ -1,4 +1,4 @@
-"""Compiled executables kept on disk (slidejax._aot): keys and the in-process memo. The
+"""Compiled executables kept on disk (slidejax._compiled._aot): keys and the in-process memo. The
 cross-process path (save, load in a new process, call) is tested through the CLI in
 tests/test_cli.py::test_warm_plan_loads_the_compiled_planner."""
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _aot
+from slidejax._compiled import _aot
 
 
 def test_key_covers_what_shapes_the_executable():

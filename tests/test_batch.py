@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _batch, _lanes, _pool, _warm
-from slidejax._guess import ROUNDS
+from slidejax._batch import _api as _batch
+from slidejax._batch import _lanes, _pool, _warm
+from slidejax._plan._guess import ROUNDS
 
 NAN = np.nan
 # Row 3 has a NaN goal and row 5 an infinite start; they are never planned, and the good

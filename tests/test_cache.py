@@ -1,4 +1,4 @@
-"""The on-disk cache of compiled code (slidejax._cache, and its use by slidejax._aot): where
+"""The on-disk cache of compiled code (`_compiled._cache`, and its use by `_compiled._aot`): where
 it lives, that it is private, that nothing untrusted or damaged is loaded, that concurrent
 writers leave one valid file, and its size bound. The keys themselves are tested in
 tests/test_aot.py, a warm CLI run in tests/test_cli.py::test_warm_plan_loads_the_compiled_planner.
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from jax._src import compilation_cache
 
-from slidejax import _aot, _cache
+from slidejax._compiled import _aot, _cache
 from slidejax.cli import configure_cache
 
 X = np.arange(3.0)
@@ -97,7 +97,7 @@ def test_no_cache_writes_nothing(monkeypatch, tmp_path):
 def test_import_writes_nothing(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("SLIDEJAX_", "XDG_"))}
     env["HOME"] = str(tmp_path / "home")
-    code = "import slidejax, slidejax.cli, slidejax._aot; print(slidejax._aot.folder())"
+    code = "import slidejax, slidejax.cli, slidejax._compiled._aot; print(slidejax._compiled._aot.folder())"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(tmp_path / "home" / ".cache" / "slidejax" / "aot")

@@ -12,7 +12,7 @@ from cases import DISTRIBUTIONS, make_body, make_goals
 from independent import landing_offsets, reference_body
 
 import slidejax as sj
-from slidejax import _certify
+from slidejax._plan import _certify
 
 PER_DISTRIBUTION = 3
 TOL = sj.Tolerance()

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _cli_single, _writer
+from slidejax._cli import _single as _cli_single
+from slidejax._cli import _writer
 from slidejax.cli import main
 
 EXAMPLES = Path(sj.__file__).parent / "examples"

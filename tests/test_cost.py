@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from slidejax import _cost
+from slidejax._batch import _entry_order as _cost
 
 
 @pytest.fixture(scope="module")

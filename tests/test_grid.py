@@ -8,7 +8,7 @@ from conftest import L_SHAPE, MU
 from helpers import polygon_moments
 
 import slidejax as sj
-from slidejax._grid import grid_cells
+from slidejax._body._grid import grid_cells
 
 RHO = np.array([[100.0, 150.0, 200.0], [250.0, 300.0, 350.0], [400.0, 450.0, 500.0]])
 

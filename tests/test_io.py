@@ -1,4 +1,4 @@
-"""Body files, goal files and built-in examples (slidejax._io); no solving here."""
+"""Body files, goal files and built-in examples (slidejax._cli._io); no solving here."""
 
 import os
 
@@ -8,7 +8,8 @@ from conftest import PENTAGON, TRIANGLE, UNEVEN
 from helpers import polygon_moments
 
 import slidejax as sj
-from slidejax import _friction, _io
+from slidejax import _friction
+from slidejax._cli import _io
 
 EXAMPLES = os.path.join(os.path.dirname(sj.__file__), "examples")
 

@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import slidejax as sj
-from slidejax._planner import _plan
-from slidejax._residuals import rotation
+from slidejax._plan._planner import _plan
+from slidejax._solver._residuals import rotation
 
 ROWS = 6  # plans per compiled call
 RULE = sj.GaussQuadrature(order=4, subdivisions=1)
@@ -225,7 +225,7 @@ def test_goal_at_the_start_plans_zero_velocity_in_zero_iterations(triangle, meth
 def test_model_jacobian_is_the_derivative_of_the_decoupled_closed_forms(triangle):
     """Pure slide: the pose v |v| / (2 mu g); pure spin: w |w| / (2 alpha) (alpha as in the
     guess), differentiated here by autodiff of those closed forms."""
-    from slidejax._guess import _spin_deceleration, model_jacobian
+    from slidejax._plan._guess import _spin_deceleration, model_jacobian
 
     mg = float(triangle.mu * triangle.g)
     slide = jax.jacfwd(lambda v: v * jnp.sqrt(jnp.sum(v**2)) / (2 * mg))(jnp.array([1.2, -0.7]))

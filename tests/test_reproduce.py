@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _reproduce as rep
+from slidejax._cli import _reproduce as rep
 
 # example: (paper's answer (Xd, Yd, w), allowed relative difference per component)
 PAPER = {

@@ -13,8 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import slidejax as sj
-from slidejax._dynamics import speed
-from slidejax._residuals import (
+from slidejax._dynamics._simulate import speed
+from slidejax._solver._residuals import (
     Tolerance,
     rotation,
     to_start_frame,

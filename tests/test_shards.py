@@ -1,10 +1,10 @@
-"""Shards of a goal file and their merge (slidejax._shards); no solving here."""
+"""Shards of a goal file and their merge (slidejax._cli._shards); no solving here."""
 
 import numpy as np
 import pytest
 from test_writer import FakePlan
 
-from slidejax import _shards, _writer
+from slidejax._cli import _shards, _writer
 
 
 def write_shards(tmp_path, n, p):

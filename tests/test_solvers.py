@@ -16,8 +16,8 @@ import optimistix as optx
 import pytest
 
 import slidejax as sj
-from slidejax._residuals import Tolerance
-from slidejax._solvers import value_and_fd_jacobian, value_and_jacobian
+from slidejax._solver._residuals import Tolerance
+from slidejax._solver._solvers import value_and_fd_jacobian, value_and_jacobian
 from slidejax._status import PlanStatus
 
 FAST = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
@@ -259,7 +259,7 @@ def test_plugs_into_optx_root_find_beside_optx_newton(answers):
 def test_given_jacobian_takes_the_secant_pairs_and_is_required():
     """The planner's start for Broyden: J0, then each consecutive pair's secant condition,
     the last (to s itself) held exactly."""
-    from slidejax._solvers import given_jacobian, secant_update
+    from slidejax._solver._solvers import given_jacobian, secant_update
 
     j0 = jnp.eye(2)
     points, values = jnp.array([[0.0, 0.0], [1.0, 0.5]]), jnp.array([[0.0, 0.0], [2.0, 1.0]])
@@ -276,7 +276,7 @@ def test_given_jacobian_takes_the_secant_pairs_and_is_required():
 
 def test_vmapped_code_runs_newton_without_value_trials():
     """Under vmap a per-row lax.cond runs both branches: the chunked batch path drops them."""
-    from slidejax._solvers import for_vmap
+    from slidejax._solver._solvers import for_vmap
 
     assert for_vmap(sj.Newton(value_margin=3.0)) == sj.Newton(value_trials=False, value_margin=3.0)
     broyden = sj.Broyden()

@@ -9,7 +9,7 @@ import pytest
 from conftest import L_SHAPE, MU, RHO, G
 
 import slidejax as sj
-from slidejax._boundary import build_boundary, union_loops
+from slidejax._body._boundary import build_boundary, union_loops
 
 START = np.array([0.3, -0.2, 0.4])
 # Known strikes on the rectangle's left edge (body frame x = -0.1, inward normal +x), 0.02 m

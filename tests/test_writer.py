@@ -1,4 +1,4 @@
-"""The crash-safe, self-checking result writer (slidejax._writer); no solving here."""
+"""The crash-safe, self-checking result writer (slidejax._cli._writer); no solving here."""
 
 import hashlib
 import json
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import slidejax as sj
-from slidejax import _writer
+from slidejax._cli import _writer
 
 
 class FakePlan:

@@ -1,0 +1,305 @@
+"""The batch engine: waves of warm-started chunks, run side by side, reassembled in order.
+
+`run_waves` takes validated numpy inputs from `plan_batch` and returns every row's `Plan`
+fields. It decides which rows go in which wave (`_warm.py`), orders a wave's rows by their
+expected cost so that the rows of a chunk, or the lanes of a cycle, finish together
+(`_cost.py`), pads and cuts chunks (`_chunk.py`), runs them (`_pool.py`), retries
+warm-started rows that failed, reports finished input ranges in order, and counts lane
+utilisation.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import jax
+import numpy as np
+
+from .._plan import _certify as _certify_mod
+from .._plan._guess import ROUNDS
+from .._solver._solvers import FDNewton, Newton
+from .._status import PlanStatus
+from . import _entry_order as _cost
+from . import _lane_calls, _lane_host, _lanes, _warm
+from ._chunk import blank, solve_chunk
+from ._pool import in_threads, in_workers
+
+CHECK_WIDTH = 32  # rows per vmapped certifying call: narrow, since a call runs until its slowest row
+LANE_CALLS = (
+    1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
+)
+
+
+class _Run:
+    """Results so far, what has been reported, and the step accounting of one batch."""
+
+    def __init__(self, n, k, n_unknowns, chunk, on_chunk, bar, stats):
+        self.out = blank(n, k, n_unknowns, ROUNDS + k)
+        self.final = np.zeros(n, bool)
+        self.n, self.chunk, self.on_chunk, self.bar, self.stats = n, chunk, on_chunk, bar, stats
+        self.reported = 0
+        if stats is not None:
+            stats.update(useful_steps=0, executed_steps=0, chunks=0, waves=0, retried=0)
+
+    def count(self, piece, rows, warm):
+        """Lane utilisation of one chunk: useful steps over steps its lock-step executed.
+
+        Under `vmap` every lane runs every phase (guess rounds, then evaluations) until the
+        slowest lane is done; a lane that has finished keeps re-simulating its last point,
+        so it is counted at its last evaluation's steps for the phases after it.
+        """
+        if self.stats is None:
+            return
+        steps = piece["steps"].astype(np.int64)
+        if warm:
+            steps = steps[:, ROUNDS:]
+        filled = steps.copy()
+        for j in range(1, filled.shape[1]):
+            filled[:, j] = np.where(filled[:, j] < 0, filled[:, j - 1], filled[:, j])
+        phases = int(np.max(np.sum(steps >= 0, axis=1)))
+        executed = filled.shape[0] * int(np.sum(np.max(np.maximum(filled[:, :phases], 0), axis=0)))
+        self.stats["useful_steps"] += int(np.sum(np.maximum(steps[:rows], 0)))
+        self.stats["executed_steps"] += executed
+        self.stats["chunks"] += 1
+
+    def store(self, rows, piece, keep):
+        for name, arr in self.out.items():
+            arr[rows[keep]] = piece[name][: rows.size][keep]
+
+    def report(self):
+        """Hand `on_chunk` every finished input range of `chunk` rows, in input order."""
+        while self.reported < self.n:
+            e = min(self.reported + self.chunk, self.n)
+            if not np.all(self.final[self.reported : e]):
+                return
+            if self.on_chunk is not None:
+                from .._plan._planner import Plan
+
+                self.on_chunk(self.reported, Plan(**{k: v[self.reported : e] for k, v in self.out.items()}))
+            if self.bar is not None:
+                self.bar.update(e - self.reported)
+            self.reported = e
+
+
+def _warm_inputs(run, rows, anchors, goals_local, starts, length):
+    """(velocities, Jacobians, expected cost) for `rows` from their nearest `anchors` (the
+    converged rows solved so far)."""
+    out = run.out
+    if anchors.size == 0:
+        return None, None
+    near = anchors[_warm.nearest(goals_local[rows], goals_local[anchors], length)]
+    v_anchor = _warm.velocity_start_frame(out["velocity"][near], starts[near])
+    v, jac = _warm.predict(goals_local[rows], goals_local[near], v_anchor, out["jacobian"][near])
+    cost = np.sum(np.maximum(out["steps"][near], 0), axis=1)
+    return (v, jac), cost
+
+
+def _fit_cost(run, anchors, goals_local):
+    """`_cost.fit` on `anchors`, the converged rows solved so far (None while too few)."""
+    steps = _cost.steps_per_simulation(run.out["steps"][anchors], ROUNDS)
+    return _cost.fit(goals_local[anchors], steps)
+
+
+def _chunks(rows, chunk, goals, starts, host_body, batched, warm):
+    tasks, spans = [], []
+    for s in range(0, rows.size, chunk):
+        src = rows[s : s + chunk]
+        pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
+        full = src[pad]
+        body_rows = jax.tree_util.tree_map(lambda x: x[full], host_body) if batched else None
+        w = None if warm is None else (warm[0][s : s + chunk][pad], warm[1][s : s + chunk][pad])
+        tasks.append((goals[full], starts[full], body_rows, w))
+        spans.append(src)
+    return tasks, spans
+
+
+def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
+    """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start),
+    a chunk at a time on `threads` threads: the next wave waits for them."""
+    host_body, _, config = payload
+    rows = rows[run.out["converged"][rows]]
+    v = _warm.velocity_start_frame(run.out["velocity"][rows], starts[rows])
+    run.out["jacobian"][rows] = _jacobians(host_body, goals_local[rows], v, config, chunk, threads)
+    run.out["ode_solves"][rows] += 4
+
+
+def _certify(payload, rows, goals_local, starts, chunk, threads, run):
+    """Certify the landings of the lanes' converged `rows` (`_certify`): one accurate
+    simulation each, then up to `CORRECTIONS` Newton-corrected ones for the rows it does not
+    certify, each pass a chunk at a time on `threads` threads over just those rows. Broyden's
+    secant Jacobian can be far off on a spin-heavy slide, so the corrections start from the
+    exact one (`chunk` rows per call)."""
+    host_body, _, config = payload
+    out = run.out
+    # the solved rows: the lanes' own landing check is provisional (CONVERGED or NOT_LANDED)
+    todo = rows[out["converged"][rows] | (out["status"][rows] == PlanStatus.NOT_LANDED)]
+    # rows of similar cost share a vmapped call: by the steps of their last loose simulation
+    todo = todo[np.argsort(_last_steps(out["steps"][todo]), kind="stable")]
+    width = CHECK_WIDTH
+    v = _warm.velocity_start_frame(out["velocity"][todo], starts[todo])
+    jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
+    before, best = (v, pose), None  # the secant's far end; the best checks so far
+    for attempt in range(_certify_mod.CORRECTIONS + 1):
+        if todo.size == 0:
+            break
+
+        if attempt == 1 and not _lanes.two_kinds(config[0]):
+            jac = _jacobians(host_body, goals_local[todo], v, config, chunk, threads)
+            out["ode_solves"][todo] += 4  # 1 + 3 problems each, by forward mode
+
+        def one(idx, fix=attempt > 0):
+            pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
+            g, prior = goals_local[todo[pad]], (before[0][pad], before[1][pad])
+            fixing = np.full(width, fix)
+            point = (v[pad], jac[pad], pose[pad])
+            fields = _lane_calls.certify_rows(host_body, g, *point, prior, fixing, config)
+            return {k: x[: idx.size] for k, x in fields.items()}
+
+        parts = [np.arange(s, min(s + width, todo.size)) for s in range(0, todo.size, width)]
+        done = list(in_threads(one, parts, threads))
+        new = {k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
+        if best is None:
+            best, before = new, (new["velocity"], new["pose"])
+        else:  # as `_certify.keep_best`
+            better = new["miss"] < best["miss"]
+            other = {k: np.where(_col(better, best[k]), best[k], new[k]) for k in ("velocity", "pose")}
+            best = {k: np.where(_col(better, new[k]), new[k], best[k]) for k in new}
+            best["jacobian"], before = new["jacobian"], (other["velocity"], other["pose"])
+        _record_checks(out, todo, best, starts, goals_local)
+        again = ~best["certified"] & best["stopped"]
+        best = {k: x[again] for k, x in best.items()}
+        before = (before[0][again], before[1][again])
+        todo, v, pose, jac = todo[again], best["velocity"], best["pose"], best["jacobian"]
+
+
+def _jacobians(host_body, goals_local, velocities, config, chunk, threads):
+    """Exact Jacobians of the final pose at start-frame `velocities`, `chunk` rows a call."""
+
+    def one(idx):
+        pad = np.concatenate([idx, np.full(chunk - idx.size, idx[0])])
+        return _lane_calls.exact_jacobians(host_body, goals_local[pad], velocities[pad], config)[: idx.size]
+
+    parts = [np.arange(s, min(s + chunk, len(velocities))) for s in range(0, len(velocities), chunk)]
+    return np.concatenate([np.zeros((0, 3, 3)), *in_threads(one, parts, threads)])
+
+
+def _col(flags, like):
+    """`flags` (k,) shaped to broadcast against `like` (k, ...)."""
+    return flags.reshape((-1,) + (1,) * (like.ndim - 1))
+
+
+def _last_steps(steps):
+    """The ODE steps of each row's last evaluation (its last entry >= 0; 0 if none)."""
+    valid = steps >= 0
+    last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+    return np.where(valid.any(axis=1), steps[np.arange(steps.shape[0]), last], 0)
+
+
+def _record_checks(out, rows, checks, starts, goals_local):
+    """Write certifying simulations into the rows' `Plan` fields (world frame)."""
+    out["velocity"][rows] = _warm.velocity_world(checks["velocity"], starts[rows])
+    out["final_pose"][rows] = _warm.pose_world(checks["pose"], starts[rows])
+    miss, error = checks["pose"] - goals_local[rows], checks["error"]
+    dist = np.hypot(miss[:, 0], miss[:, 1]) + np.hypot(error[:, 0], error[:, 1])
+    out["residual"][rows] = np.maximum(dist, np.abs(miss[:, 2]) + error[:, 2])  # as `_certify.bound`
+    out["stop_time"][rows] = checks["stop_time"]
+    out["ode_solves"][rows] += 1  # each pass is one more simulation, kept or not
+    out["converged"][rows] = checks["certified"]
+    code = np.where(checks["certified"], PlanStatus.CONVERGED, PlanStatus.UNCERTIFIED)
+    out["status"][rows] = code.astype(np.int32)
+
+
+def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_waves, run):
+    """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave).
+
+    The event formulation on one process runs through continuous batching (`_lanes.py`);
+    the boundary-value formulation, worker processes, device meshes, batches of bodies and
+    Broyden with a finite-difference or exact start through chunks.
+    """
+    host_body, batched, config = payload
+    valid = np.flatnonzero(good)
+    run.final[~good] = True
+    if valid.size == 0:
+        run.report()
+        return run.out
+    goals_local = _warm.start_frame(goals, starts)
+    schedule = [valid] if plan_waves is None else _warm.waves(valid, plan_waves[0], plan_waves[1])
+    # Lanes serve the solvers whose start is one plain evaluation (Newton's lazy start,
+    # Broyden from a given Jacobian); Broyden's finite-difference or exact start uses chunks.
+    lanes = (
+        config[1] == "event" and workers <= 1 and mesh is None and not batched and _lanes.serves(config[0])
+    )
+    if lanes:  # what the lanes will need after their first wave compiles beside them
+        exact = plan_waves is not None and not isinstance(config[0], (Newton, FDNewton))
+        _lane_calls.prefetch(host_body, config, CHECK_WIDTH, chunk if exact else None)
+    lock = threading.Lock()
+
+    def done(rows, fields):
+        with lock:
+            for name, arr in run.out.items():
+                arr[rows] = fields[name]
+
+    def execute(rows, warm):
+        if lanes:
+            parts = [np.arange(i, rows.size, threads) for i in range(min(threads, rows.size))]
+
+            def job(idx):
+                w = None if warm is None else (warm[0][idx], warm[1][idx])
+                _lane_host.run_lanes(
+                    host_body, config, rows[idx], goals, starts, w, chunk, LANE_CALLS, done, run.stats, lock
+                )
+
+            list(in_threads(job, parts, threads))
+        else:
+            tasks, spans = _chunks(rows, chunk, goals, starts, host_body, batched, warm)
+            if workers > 1 and len(tasks) > 1:
+                results = in_workers(payload, tasks, workers)
+            else:
+                results = in_threads(
+                    lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads
+                )
+            for src, piece in zip(spans, results):
+                run.count(piece, src.size, warm is not None)
+                run.store(src, piece, np.ones(src.size, bool))
+        if run.stats is not None:
+            run.stats["waves"] += 1
+
+    solved = np.zeros(0, np.int64)
+    for k, rows in enumerate(schedule):
+        warm = order = None
+        anchors = solved[run.out["converged"][solved]]
+        if k > 0:
+            warm, cost = _warm_inputs(run, rows, anchors, goals_local, starts, plan_waves[2])
+            if warm is not None and not lanes:
+                order = np.argsort(cost, kind="stable")  # similar rows share a chunk
+        if lanes:  # similar lanes share a cycle, the longest first
+            order = _cost.entry_order(goals_local[rows], _fit_cost(run, anchors, goals_local))
+        if order is not None:
+            rows = rows[order]
+            warm = None if warm is None else (warm[0][order], warm[1][order])
+        execute(rows, warm)
+        if warm is not None:
+            failed = rows[~run.out["converged"][rows]]
+            if failed.size:  # once more from the automatic guess, counting both attempts
+                spent = run.out["ode_solves"][failed].copy()
+                tried = run.out["iterations"][failed].copy()
+                execute(failed, None)
+                run.out["ode_solves"][failed] += spent
+                run.out["iterations"][failed] += tried
+                if run.stats is not None:
+                    run.stats["retried"] += int(failed.size)
+        if lanes:
+            _certify(payload, rows, goals_local, starts, chunk, threads, run)
+        if k < len(schedule) - 1 and not isinstance(config[0], (Newton, FDNewton)):
+            _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run)
+        solved = np.concatenate([solved, rows])
+        run.final[rows] = True
+        run.report()
+    return run.out
+
+
+def new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats):
+    return _Run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
+
+
+__all__ = ["run_waves", "new_run", "PlanStatus"]
