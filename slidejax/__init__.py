@@ -9,9 +9,18 @@ names from the explicit imports under `TYPE_CHECKING`.
 """
 
 import importlib as _importlib
+import os as _os
+import sys as _sys
 from typing import TYPE_CHECKING
 
-import jax as _jax
+# equinox's runtime checks compile to host callbacks unless they give NaN, and an executable
+# with callbacks cannot be kept on disk. equinox reads its public switch `EQX_ON_ERROR` once,
+# when imported: unless the user chose a mode (or imported equinox first), slidejax picks
+# "nan", so that a failed check reads as a non-finite result, reported per goal.
+if "equinox" not in _sys.modules:
+    _os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
@@ -86,7 +95,7 @@ _EXPORTS = {
         "_strike",
     ),
 }
-__all__ = sorted(_EXPORTS)
+__all__ = sorted(_EXPORTS)  # pyright: ignore[reportUnsupportedDunderAll]  (the imports above tell it)
 __version__ = "0.1.0"
 
 

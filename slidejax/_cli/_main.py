@@ -56,9 +56,8 @@ def configure_cache(command: str = "batch", aot: bool | None = None) -> str | No
     executables from its cache too, so it is used only in a folder `_cache.trusted_folder`
     trusts (created 0700); otherwise slidejax warns once and compiles.
 
-    Equinox's runtime checks (`eqx.error_if`) compile to host callbacks, which neither
-    cache can keep, so unless the user chose `EQX_ON_ERROR` themselves it is set to "nan":
-    a failed check then yields NaN, which the planner reports per goal as NONFINITE.
+    Neither cache can keep equinox's runtime checks as host callbacks: the package face sets
+    `EQX_ON_ERROR=nan` unless the user chose a mode (a failed check then reads as NONFINITE).
     """
     from .._compiled import _aot, _cache
 
@@ -70,13 +69,6 @@ def configure_cache(command: str = "batch", aot: bool | None = None) -> str | No
         return None  # off, untrusted (warned) or uncreatable: compile, never cost the run
     import jax
 
-    if "EQX_ON_ERROR" not in os.environ:
-        # equinox reads the variable when imported, and looks the value up again in
-        # `_errors` each time it traces a check.
-        import equinox._errors
-
-        os.environ["EQX_ON_ERROR"] = "nan"
-        equinox._errors.EQX_ON_ERROR = "nan"
     if keep_executables:
         _aot.use_folder(folder / sub)
         return str(folder)

@@ -13,9 +13,8 @@ strategy and its parameters), their shapes and dtypes, the versions of slidejax 
 its source files), jax and jaxlib, and the machine (platform, CPU). A key that does not
 match is never loaded. Executables with host callbacks or unknown custom calls are not
 written: they cannot be loaded in another process. equinox's runtime checks compile to host
-callbacks unless they give NaN, so slidejax traces its own executables with the checks in
-NaN mode (`checks_as_nan`) unless the user set `EQX_ON_ERROR`: a failed check then reads as
-a non-finite result, which the planners report per goal.
+callbacks unless they give NaN, which is why the package face sets `EQX_ON_ERROR=nan` unless
+the user chose a mode; with checks that raise, executables are compiled in each process.
 
 By default the files are kept in the `aot` folder of the user's cache (`_cache.folder`:
 `$SLIDEJAX_CACHE_DIR`, `$XDG_CACHE_HOME/slidejax` or `~/.cache/slidejax`), found at the first
@@ -56,7 +55,6 @@ _FOLDER: list = [DEFAULT]  # where executables are kept (`use_folder`)
 _MEMO: dict = {}  # key -> executable, for repeated calls in one process
 _LOCKS: dict = {}  # key -> lock: two threads asking for one executable compile it once
 _GUARD = threading.Lock()
-_NAN_MODE = {"depth": 0, "saved": None}  # `checks_as_nan` across threads
 # key -> seconds spent tracing, lowering and compiling it in this process (or loading it)
 TIMINGS: dict = {}
 
@@ -131,32 +129,8 @@ def key(name: str, args, settings, options=None) -> str:
 
 
 def check_mode() -> str:
-    """The mode equinox's runtime checks are traced in inside slidejax's executables."""
-    return os.environ.get("EQX_ON_ERROR", "nan")
-
-
-@contextlib.contextmanager
-def checks_as_nan():
-    """Trace equinox's checks in `check_mode` (NaN unless the user chose): callback-free code."""
-    import equinox._errors as errors  # equinox reads the mode from here at trace time
-
-    # equinox offers only the environment variable, read at its import. Its jitted check is
-    # cached by its static arguments, which do not include the mode: a fresh one for our
-    # traces keeps the user's checks and ours from being served each other's mode.
-    # Threads trace side by side (`_lane_calls.prefetch`): the first in sets, the last out restores.
-    with _GUARD:
-        if _NAN_MODE["depth"] == 0:
-            _NAN_MODE["saved"] = errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit
-            errors.EQX_ON_ERROR = check_mode()
-            errors.branched_error_if_impl_jit = eqx.filter_jit(errors.branched_error_if_impl)
-        _NAN_MODE["depth"] += 1
-    try:
-        yield
-    finally:
-        with _GUARD:
-            _NAN_MODE["depth"] -= 1
-            if _NAN_MODE["depth"] == 0:
-                errors.EQX_ON_ERROR, errors.branched_error_if_impl_jit = _NAN_MODE["saved"]
+    """The mode equinox's runtime checks are traced in (its `EQX_ON_ERROR`, see the package face)."""
+    return os.environ.get("EQX_ON_ERROR", "raise")
 
 
 def _options(fast_compile: bool) -> dict:
@@ -250,10 +224,9 @@ def _load_or_compile(name_key, make, args, out_keys, options):
 
     def fresh():
         t0 = time.perf_counter()
-        with checks_as_nan():
-            traced = jax.jit(make()).trace(*args)
-            t1 = time.perf_counter()
-            lowered = traced.lower()
+        traced = jax.jit(make()).trace(*args)
+        t1 = time.perf_counter()
+        lowered = traced.lower()
         t2 = time.perf_counter()
         executable = _compile(lowered, options)
         TIMINGS[name_key] = dict(trace_s=t1 - t0, lower_s=t2 - t1, compile_s=time.perf_counter() - t2)
