@@ -81,6 +81,7 @@ plugins:
             show_root_full_path: true
             show_symbol_type_heading: true
             show_symbol_type_toc: true
+            show_labels: false
             heading_level: 2
             members_order: source
             filters: ["!^_"]

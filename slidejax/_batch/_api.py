@@ -128,7 +128,7 @@ def _mesh(devices, workers):
     if any(d.process_index != jax.process_index() for d in devices):
         raise ValueError(
             "devices must belong to this process (jax.local_devices()); across hosts let each "
-            "process plan its own share of the goals (see the README, multi-host planning)"
+            "process plan its own share of the goals (see the docs, batches page)"
         )
     # jax 0.10: diffrax's while-loops need the Auto axis type under a Mesh.
     return Mesh(np.array(devices), ("goals",), axis_types=(AxisType.Auto,))
