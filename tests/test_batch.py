@@ -12,7 +12,7 @@ import pytest
 
 import slidejax as sj
 from slidejax._batch import _api as _batch
-from slidejax._batch import _lanes, _pool, _warm
+from slidejax._batch import _lanes, _parallel, _warm
 from slidejax._plan._guess import ROUNDS
 
 NAN = np.nan
@@ -195,7 +195,7 @@ def test_batch_of_bodies_mu_vector_on_a_mesh(triangle):
 
 def test_two_workers_match_one(triangle, batch, monkeypatch):
     """The helper process plans every chunk here (this process would otherwise race it)."""
-    monkeypatch.setattr(_pool, "_PLAN_HERE", False)
+    monkeypatch.setattr(_parallel, "_PLAN_HERE", False)
     out = sj.plan_batch(triangle, GOALS[[0, 1, 2]], STARTS[[0, 1, 2]], chunk_size=2, workers=2)
     assert_same_plan(out, row(batch[0], [0, 1, 2]))
 

@@ -1,22 +1,25 @@
-"""Batched planning: thousands of goals through one compiled, vmapped planner.
+"""Batched planning: thousands of goals through compiled calls of one fixed width.
 
-`plan_batch` cuts the goals into chunks of one fixed size (`_chunk.py`), pads the last
-chunk with copies of a valid row, and runs every chunk through the same compiled program,
-so one compilation serves any number of goals. Rows are independent and each carries its
-own status. A row whose goal, start or body is NaN/inf is swapped for a copy of a valid row
+`plan_batch` validates the inputs and hands them to the engine (`_engine.py`), which plans
+them by continuous batching (`_lanes.py`: `chunk_size` lanes per thread, each refilled with
+the next goal as soon as its own is done) or, where lanes do not serve
+(`_engine.uses_lanes`), in chunks of `chunk_size` goals through one compiled, vmapped
+planner (`_chunk.py`), the last padded with copies of a valid row. Either way one
+compilation serves any number of goals. Rows are independent and each carries its own
+status. A row whose goal, start or body is NaN/inf is swapped for a copy of a valid row
 before solving and reported as NONFINITE: under `vmap` the while-loops of a chunk run in
 lock-step until every row is done, so a poisoned row would not spoil its neighbours'
 numbers but would hold the whole chunk to `max_steps` and `max_iterations`.
 
 By default the goals are planned in waves (`_warm.py`): a spread-out share from the
 automatic guess, then every other goal warm-started from its nearest solved neighbour's
-velocity and Jacobian; within a wave the rows are sorted by their neighbour's cost, so that
-a chunk's lanes finish together. A warm-started row that does not converge is planned once
-more from the automatic guess.
+velocity and Jacobian; within a wave the rows are sorted by their expected cost, so that
+the rows of a chunk, or the lanes of a cycle, finish together. A warm-started row that does
+not converge is planned once more from the automatic guess.
 
-Parallelism: on CPU, Python threads run chunks side by side in this process (XLA releases
-the GIL); `workers` starts processes instead; on accelerators a chunk is sharded over a
-1-D device mesh (`devices`).
+Parallelism (`_parallel.py`): on CPU, Python threads plan side by side in this process
+(XLA releases the GIL); `workers` starts processes instead (chunks); on accelerators a
+chunk is sharded over a 1-D device mesh (`devices`).
 """
 
 from __future__ import annotations
@@ -31,12 +34,13 @@ from jax.sharding import AxisType, Mesh
 
 from .._body._body import Body
 from .._dynamics._simulate import SolverSettings
-from .._plan._planner import FORMULATIONS, Plan, _resolve_method
+from .._plan._config import PlanConfig
+from .._plan._planner import FORMULATIONS, _resolve_method
+from .._plan._schema import Plan
 from .._solver._residuals import Tolerance
-from .._status import PlanStatus  # noqa: F401
-from ._chunk import TRACES as _TRACES  # noqa: F401 (tests count compilations with it)
-from ._engine import new_run, run_waves
-from ._pool import default_threads
+from ._chunk import BatchSetup
+from ._engine import Run, Waves, run_waves
+from ._parallel import default_threads
 
 
 def stack_bodies(bodies: Sequence[Body]) -> Body:
@@ -182,11 +186,14 @@ def plan_batch(
     - `formulation`, `tol`, `max_iterations`: as for `plan`.
     - `settings`: ODE settings; default `SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)`.
     - `check_settings`: ODE settings of the certifying re-simulation (as for `plan`).
-    - `chunk_size`: goals per compiled call; the last chunk is padded, so one compilation
-      serves every N. Rounded up to a multiple of the number of devices.
+    - `chunk_size`: rows per compiled call: under continuous batching (the event
+      formulation on one process, one body, no device mesh: the default) the lanes each
+      thread keeps in flight, otherwise the goals of each chunk (the last one padded). One
+      compilation serves every N. Also the rows of each exact-Jacobian call and of each
+      range handed to `on_chunk`. Rounded up to a multiple of the number of devices.
     - `devices`: jax devices to shard each chunk over (default: all, on a multi-GPU host).
-    - `threads`: chunks planned side by side by threads of this process (default: the CPU
-      cores, on CPU; 1 on accelerators).
+    - `threads`: threads of this process planning side by side, each with its own lanes or
+      chunks (default: the CPU cores, on CPU; 1 on accelerators).
     - `workers`: processes planning chunks side by side on CPU, this one included (the
       body must pickle); each costs a start-up and a compilation. Replaces `threads`.
     - `warm_start`: plan in waves, warm-starting each goal from its nearest solved
@@ -194,8 +201,8 @@ def plan_batch(
       tolerance, on which other goals are in the batch). False: every row from the guess.
     - `progress`: show a tqdm bar with goals/s.
     - `on_chunk(start_index, plan_chunk)`: called in input order with a `Plan` of numpy
-      arrays for rows start_index, start_index + 1, ..., as soon as all of them are final
-      (with warm starts, rows finish wave by wave).
+      arrays for rows start_index, start_index + 1, ... (`chunk_size` of them, fewer at the
+      end), as soon as all of them are final (with warm starts, rows finish wave by wave).
     - `stats`: a dict to fill with `useful_steps` and `executed_steps` (lane utilisation),
       `chunks`, `waves` and `retried` rows.
 
@@ -222,10 +229,10 @@ def plan_batch(
         raise ValueError("on_chunk must be a function on_chunk(start_index, plan_chunk) or None")
     host_body, batched = _host_body(body, n)
     mesh = _mesh(devices, workers)
-    width = 1 if mesh is None else mesh.size
-    chunk = -(-int(chunk_size) // width) * width
+    shards = 1 if mesh is None else mesh.size
+    width = -(-int(chunk_size) // shards) * shards  # rows per compiled call
     settings = BATCH_SETTINGS if settings is None else settings
-    config = (solver, formulation, tol, int(max_iterations), settings, check_settings)
+    config = PlanConfig(solver, formulation, tol, int(max_iterations), settings, check_settings)
     threads = (default_threads() if mesh is None else 1) if threads is None else int(threads)
 
     good = _finite_rows(goals, n) & _finite_rows(starts, n)
@@ -234,11 +241,11 @@ def plan_batch(
     # Waves need one body (a neighbour's answer is for the same physics), the event form
     # (its Jacobian is the pose's) and enough goals; the first wave does not depend on the
     # number of threads, so neither do the answers.
-    first = max(int(np.ceil(FIRST_WAVE * n)), 2 * chunk)
+    first = max(int(np.ceil(FIRST_WAVE * n)), 2 * width)
     waves = None
     n_good = int(np.sum(good))
-    if warm_start and not batched and formulation == "event" and n_good > 2 * first and n_good >= 8 * chunk:
-        waves = (first, GROWTH, ANGLE_LENGTH)
+    if warm_start and not batched and formulation == "event" and n_good > 2 * first and n_good >= 8 * width:
+        waves = Waves(first, GROWTH, ANGLE_LENGTH)
 
     bar = None
     if progress:
@@ -247,12 +254,12 @@ def plan_batch(
         except ImportError:
             raise ValueError("progress=True needs tqdm: pip install tqdm") from None
         bar = tqdm(total=n, unit="goal", desc="plan_batch")
-    k, n_unknowns = int(max_iterations) + 1, FORMULATIONS[formulation].n_unknowns
-    run = new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
+    history, unknowns = int(max_iterations) + 1, FORMULATIONS[formulation].n_unknowns
+    run = Run(n, history, unknowns, width, on_chunk, bar, stats)
+    setup = BatchSetup(host_body, batched, config)
+    how = dict(width=width, threads=threads, workers=int(workers), mesh=mesh, waves=waves)
     try:
-        out = run_waves(
-            (host_body, batched, config), mesh, goals, starts, good, chunk, threads, int(workers), waves, run
-        )
+        out = run_waves(setup, goals, starts, good, run, **how)
     finally:
         if bar is not None:
             bar.close()

@@ -1,13 +1,16 @@
-"""One chunk of goals through one compiled, vmapped planner: the unit of work of a batch.
+"""One chunk of goals through one compiled, vmapped planner: the unit of work of the chunked
+path of a batch.
 
 Every chunk has the same number of rows (the last is padded), so one compilation serves
-any number of goals; `plan_batch` (`_batch.py`) cuts the goals into chunks and `_pool.py`
-runs them. A chunk is either planned from the automatic guess or warm-started from given
-start-frame velocities and Jacobians (`_warm.py`); a scalar flag picks the branch, so both
-share one compiled program and a warm chunk runs no guess rounds.
+any number of goals; the engine (`_engine.py`) cuts the goals into chunks and
+`_parallel.py` runs them. A chunk is either planned from the automatic guess or
+warm-started from given start-frame velocities and Jacobians (`_warm.py`); a scalar flag
+picks the branch, so both share one compiled program and a warm chunk runs no guess rounds.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -15,59 +18,44 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
-from .._plan._planner import Plan, _plan
+from .._body._body import Body
+from .._plan._config import PlanConfig
+from .._plan._planner import _plan_configured
+from .._plan._schema import plan_fields
 from .._solver._solvers import for_vmap
 
-# Counts traces of the chunk function (a trace happens once per compilation); tests read it
-# to check that one chunk size serves every batch length.
-TRACES = {"chunk": 0}
-FIELDS = tuple(Plan.__dataclass_fields__)
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BatchSetup:
+    """What every row of one batch is planned with, and what worker processes receive:
+    `body` (numpy leaves; one body per row when `batched`, a leading axis N on every
+    array) and the `PlanConfig`."""
+
+    body: Body
+    batched: bool
+    config: PlanConfig
 
 
 @eqx.filter_jit
-def _plan_chunk(
-    body, goals, starts, warm, method, formulation, tol, max_iterations, settings, check, batched
-):
-    TRACES["chunk"] += 1
-    method = for_vmap(method)  # no per-row lax.cond: under vmap it would run both branches
+def _plan_chunk(body, goals, starts, warm, config: PlanConfig, batched):
+    # no per-row lax.cond: under vmap it would run both branches
+    config = dataclasses.replace(config, method=for_vmap(config.method))
 
     def one(b, goal, start, v, jac):
-        config = (method, formulation, tol, max_iterations, settings)
-        return _plan(b, goal, start, None, *config, (v, jac, warm[2]), check)
+        return _plan_configured(b, goal, start, None, config, (v, jac, warm[2]))
 
     body_axis = eqx.if_array(0) if batched else None
     return eqx.filter_vmap(one, in_axes=(body_axis, 0, 0, 0, 0))(body, goals, starts, warm[0], warm[1])
 
 
-def blank(m: int, k: int, n_unknowns: int, m_steps: int) -> dict:
-    """Fields of a Plan for m rows that were never solved (status NONFINITE)."""
-    from .._status import PlanStatus
-
-    nan = np.nan
-    return dict(
-        velocity=np.full((m, 3), nan),
-        stop_time=np.full(m, nan),
-        converged=np.zeros(m, bool),
-        iterations=np.zeros(m, np.int32),
-        ode_solves=np.zeros(m, np.int32),
-        residual=np.full(m, nan),
-        status=np.full(m, int(PlanStatus.NONFINITE), np.int32),
-        final_pose=np.full((m, 3), nan),
-        history=np.full((m, k), nan),
-        iterates=np.full((m, k, n_unknowns), nan),
-        jacobian=np.full((m, n_unknowns, n_unknowns), nan),
-        steps=np.full((m, m_steps), -1, np.int32),
-    )
-
-
-def solve_chunk(host_body, batched, config, mesh, task) -> dict:
-    """One padded chunk through the compiled planner; numpy fields.
+def solve_chunk(setup: BatchSetup, mesh, task) -> dict:
+    """One padded chunk through the compiled planner; numpy `Plan` fields.
 
     `task` = (goals, starts, body rows or None, warm or None): warm = (velocities,
     Jacobians), start frame, one per row.
     """
     goals, starts, body_rows, warm = task
-    body = body_rows if batched else host_body
+    body = body_rows if setup.batched else setup.body
     n = goals.shape[0]
     if warm is None:
         warm = (np.zeros((n, 3)), np.zeros((n, 3, 3)), False)
@@ -79,6 +67,6 @@ def solve_chunk(host_body, batched, config, mesh, task) -> dict:
     if mesh is not None:
         rows = NamedSharding(mesh, PartitionSpec("goals"))
         args, vj = jax.device_put((args, vj), rows)
-        body = jax.device_put(body, rows if batched else NamedSharding(mesh, PartitionSpec()))
-    out = _plan_chunk(body, *args, (*vj, *flag), *config, batched)
-    return {name: np.asarray(getattr(out, name)) for name in FIELDS}
+        body = jax.device_put(body, rows if setup.batched else NamedSharding(mesh, PartitionSpec()))
+    out = _plan_chunk(body, *args, (*vj, *flag), setup.config, setup.batched)
+    return {name: np.asarray(value) for name, value in plan_fields(out).items()}

@@ -1,15 +1,22 @@
-"""The batch engine: waves of warm-started chunks, run side by side, reassembled in order.
+"""The batch engine: waves of warm-started rows, planned by lanes or by chunks, side by side,
+reassembled in order.
 
 `run_waves` takes validated numpy inputs from `plan_batch` and returns every row's `Plan`
-fields. It decides which rows go in which wave (`_warm.py`), orders a wave's rows by their
-expected cost so that the rows of a chunk, or the lanes of a cycle, finish together
-(`_cost.py`), pads and cuts chunks (`_chunk.py`), runs them (`_pool.py`), retries
-warm-started rows that failed, reports finished input ranges in order, and counts lane
-utilisation.
+fields. It decides which rows go in which wave (`_warm.py`, `Waves`) and whether lanes or
+chunks plan them (`uses_lanes`), orders a wave's rows by their expected cost so that the
+rows of a chunk, or the lanes of a cycle, finish together (`_entry_order.py`), pads and
+cuts chunks (`_chunk.py`), runs them (`_parallel.py`), retries warm-started rows that
+failed, certifies the lanes' landings, reports finished input ranges in order, and counts
+lane utilisation.
+
+Widths: `width` (`plan_batch`'s `chunk_size`) is the rows of one compiled call, the goals
+of a chunk or the lanes of one thread, and also the rows of an exact-Jacobian call and of
+each range handed to `on_chunk`; `CHECK_WIDTH` the rows of a certifying call.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import jax
@@ -17,26 +24,49 @@ import numpy as np
 
 from .._plan import _certify as _certify_mod
 from .._plan._guess import ROUNDS
+from .._plan._schema import Plan, unsolved_fields
 from .._solver._solvers import FDNewton, Newton
 from .._status import PlanStatus
 from . import _entry_order as _cost
 from . import _lane_calls, _lane_host, _lanes, _warm
-from ._chunk import blank, solve_chunk
-from ._pool import in_threads, in_workers
+from ._chunk import BatchSetup, solve_chunk
+from ._parallel import in_threads, in_workers
 
 CHECK_WIDTH = 32  # rows per vmapped certifying call: narrow, since a call runs until its slowest row
-LANE_CALLS = (
-    1  # simulations per lane between refills: 1 measured best (idle lanes cost more than round trips)
-)
 
 
-class _Run:
-    """Results so far, what has been reported, and the step accounting of one batch."""
+@dataclasses.dataclass(frozen=True)
+class Waves:
+    """How a batch is planned in waves (`_warm.waves`): `first` rows from the automatic
+    guess, each later wave `growth` times larger and warm-started from the nearest solved
+    goal, an angle counting as `angle_length` metres per radian (`_warm.nearest`)."""
 
-    def __init__(self, n, k, n_unknowns, chunk, on_chunk, bar, stats):
-        self.out = blank(n, k, n_unknowns, ROUNDS + k)
+    first: int
+    growth: float
+    angle_length: float
+
+
+def uses_lanes(method, formulation: str, *, workers: int = 1, mesh=None, batched: bool = False) -> bool:
+    """Whether a batch is planned by continuous batching (`_lanes.py`) rather than chunks.
+
+    Lanes serve the event formulation on one process, one body and no device mesh, for the
+    solvers whose start is one plain evaluation (`_lanes.serves`: Newton's lazy start,
+    Broyden from a given Jacobian); the boundary-value formulation, worker processes, device
+    meshes, batches of bodies and Broyden with a finite-difference or exact start go
+    through chunks. `slidejax batch` asks too: the lanes' executables are kept on disk.
+    """
+    return formulation == "event" and workers <= 1 and mesh is None and not batched and _lanes.serves(method)
+
+
+class Run:
+    """Results so far, what has been reported, and the step accounting of one batch: `n`
+    rows, `history` entries and `unknowns` per iterate (`unsolved_fields`); `on_chunk` and
+    the progress `bar` get finished input ranges of `span` rows, in order."""
+
+    def __init__(self, n, history, unknowns, span, on_chunk, bar, stats):
+        self.out = unsolved_fields(n, history, unknowns, ROUNDS + history)
         self.final = np.zeros(n, bool)
-        self.n, self.chunk, self.on_chunk, self.bar, self.stats = n, chunk, on_chunk, bar, stats
+        self.n, self.span, self.on_chunk, self.bar, self.stats = n, span, on_chunk, bar, stats
         self.reported = 0
         if stats is not None:
             stats.update(useful_steps=0, executed_steps=0, chunks=0, waves=0, retried=0)
@@ -67,14 +97,12 @@ class _Run:
             arr[rows[keep]] = piece[name][: rows.size][keep]
 
     def report(self):
-        """Hand `on_chunk` every finished input range of `chunk` rows, in input order."""
+        """Hand `on_chunk` every finished input range of `span` rows, in input order."""
         while self.reported < self.n:
-            e = min(self.reported + self.chunk, self.n)
+            e = min(self.reported + self.span, self.n)
             if not np.all(self.final[self.reported : e]):
                 return
             if self.on_chunk is not None:
-                from .._plan._planner import Plan
-
                 self.on_chunk(self.reported, Plan(**{k: v[self.reported : e] for k, v in self.out.items()}))
             if self.bar is not None:
                 self.bar.update(e - self.reported)
@@ -100,36 +128,37 @@ def _fit_cost(run, anchors, goals_local):
     return _cost.fit(goals_local[anchors], steps)
 
 
-def _chunks(rows, chunk, goals, starts, host_body, batched, warm):
+def _chunks(rows, width, goals, starts, setup: BatchSetup, warm):
+    """The tasks of `solve_chunk` for `rows`, `width` rows each (the last padded), and the
+    rows each holds."""
     tasks, spans = [], []
-    for s in range(0, rows.size, chunk):
-        src = rows[s : s + chunk]
-        pad = np.concatenate([np.arange(src.size), np.zeros(chunk - src.size, np.int64)])
+    for s in range(0, rows.size, width):
+        src = rows[s : s + width]
+        pad = np.concatenate([np.arange(src.size), np.zeros(width - src.size, np.int64)])
         full = src[pad]
-        body_rows = jax.tree_util.tree_map(lambda x: x[full], host_body) if batched else None
-        w = None if warm is None else (warm[0][s : s + chunk][pad], warm[1][s : s + chunk][pad])
+        body_rows = jax.tree_util.tree_map(lambda x: x[full], setup.body) if setup.batched else None
+        w = None if warm is None else (warm[0][s : s + width][pad], warm[1][s : s + width][pad])
         tasks.append((goals[full], starts[full], body_rows, w))
         spans.append(src)
     return tasks, spans
 
 
-def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
+def _exact_jacobians(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
     """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start),
-    a chunk at a time on `threads` threads: the next wave waits for them."""
-    host_body, _, config = payload
+    `width` rows a call on `threads` threads: the next wave waits for them."""
     rows = rows[run.out["converged"][rows]]
     v = _warm.velocity_start_frame(run.out["velocity"][rows], starts[rows])
-    run.out["jacobian"][rows] = _jacobians(host_body, goals_local[rows], v, config, chunk, threads)
+    run.out["jacobian"][rows] = _jacobians(setup, goals_local[rows], v, width, threads)
     run.out["ode_solves"][rows] += 4
 
 
-def _certify(payload, rows, goals_local, starts, chunk, threads, run):
+def _certify(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
     """Certify the landings of the lanes' converged `rows` (`_certify`): one accurate
     simulation each, then up to `CORRECTIONS` Newton-corrected ones for the rows it does not
-    certify, each pass a chunk at a time on `threads` threads over just those rows. Broyden's
-    secant Jacobian can be far off on a spin-heavy slide, so the corrections start from the
-    exact one (`chunk` rows per call)."""
-    host_body, _, config = payload
+    certify, each pass `CHECK_WIDTH` rows a call on `threads` threads over just those rows.
+    Broyden's secant Jacobian can be far off on a spin-heavy slide, so the corrections start
+    from the exact one (`width` rows per call)."""
+    host_body, config = setup.body, setup.config
     out = run.out
     # the solved rows: the lanes' own landing check is provisional (CONVERGED or NOT_LANDED)
     todo = rows[out["converged"][rows] | (out["status"][rows] == PlanStatus.NOT_LANDED)]
@@ -143,8 +172,8 @@ def _certify(payload, rows, goals_local, starts, chunk, threads, run):
         if todo.size == 0:
             break
 
-        if attempt == 1 and not _lanes.two_kinds(config[0]):
-            jac = _jacobians(host_body, goals_local[todo], v, config, chunk, threads)
+        if attempt == 1 and not _lanes.two_kinds(config.method):
+            jac = _jacobians(setup, goals_local[todo], v, width, threads)
             out["ode_solves"][todo] += 4  # 1 + 3 problems each, by forward mode
 
         def one(idx, fix=attempt > 0):
@@ -172,14 +201,15 @@ def _certify(payload, rows, goals_local, starts, chunk, threads, run):
         todo, v, pose, jac = todo[again], best["velocity"], best["pose"], best["jacobian"]
 
 
-def _jacobians(host_body, goals_local, velocities, config, chunk, threads):
-    """Exact Jacobians of the final pose at start-frame `velocities`, `chunk` rows a call."""
+def _jacobians(setup: BatchSetup, goals_local, velocities, width, threads):
+    """Exact Jacobians of the final pose at start-frame `velocities`, `width` rows a call."""
 
     def one(idx):
-        pad = np.concatenate([idx, np.full(chunk - idx.size, idx[0])])
-        return _lane_calls.exact_jacobians(host_body, goals_local[pad], velocities[pad], config)[: idx.size]
+        pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
+        g, v = goals_local[pad], velocities[pad]
+        return _lane_calls.exact_jacobians(setup.body, g, v, setup.config)[: idx.size]
 
-    parts = [np.arange(s, min(s + chunk, len(velocities))) for s in range(0, len(velocities), chunk)]
+    parts = [np.arange(s, min(s + width, len(velocities))) for s in range(0, len(velocities), width)]
     return np.concatenate([np.zeros((0, 3, 3)), *in_threads(one, parts, threads)])
 
 
@@ -209,29 +239,22 @@ def _record_checks(out, rows, checks, starts, goals_local):
     out["status"][rows] = code.astype(np.int32)
 
 
-def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_waves, run):
-    """Plan every good row; `plan_waves` = (first, growth, angle length) or None (one wave).
-
-    The event formulation on one process runs through continuous batching (`_lanes.py`);
-    the boundary-value formulation, worker processes, device meshes, batches of bodies and
-    Broyden with a finite-difference or exact start through chunks.
-    """
-    host_body, batched, config = payload
+def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, threads, workers, mesh, waves):
+    """Plan every `good` row into `run`, `width` rows per compiled call, on `threads` threads
+    or `workers` processes (or over the device `mesh`); `waves`: a `Waves`, or None (one
+    wave from the automatic guess). Lanes or chunks as `uses_lanes` decides."""
+    config = setup.config
     valid = np.flatnonzero(good)
     run.final[~good] = True
     if valid.size == 0:
         run.report()
         return run.out
     goals_local = _warm.start_frame(goals, starts)
-    schedule = [valid] if plan_waves is None else _warm.waves(valid, plan_waves[0], plan_waves[1])
-    # Lanes serve the solvers whose start is one plain evaluation (Newton's lazy start,
-    # Broyden from a given Jacobian); Broyden's finite-difference or exact start uses chunks.
-    lanes = (
-        config[1] == "event" and workers <= 1 and mesh is None and not batched and _lanes.serves(config[0])
-    )
+    schedule = [valid] if waves is None else _warm.waves(valid, waves.first, waves.growth)
+    lanes = uses_lanes(config.method, config.formulation, workers=workers, mesh=mesh, batched=setup.batched)
     if lanes:  # what the lanes will need after their first wave compiles beside them
-        exact = plan_waves is not None and not isinstance(config[0], (Newton, FDNewton))
-        _lane_calls.prefetch(host_body, config, CHECK_WIDTH, chunk if exact else None)
+        exact = waves is not None and not isinstance(config.method, (Newton, FDNewton))
+        _lane_calls.prefetch(setup.body, config, CHECK_WIDTH, width if exact else None)
     lock = threading.Lock()
 
     def done(rows, fields):
@@ -246,18 +269,16 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
             def job(idx):
                 w = None if warm is None else (warm[0][idx], warm[1][idx])
                 _lane_host.run_lanes(
-                    host_body, config, rows[idx], goals, starts, w, chunk, LANE_CALLS, done, run.stats, lock
+                    setup.body, config, rows[idx], goals, starts, w, width, done, run.stats, lock
                 )
 
             list(in_threads(job, parts, threads))
         else:
-            tasks, spans = _chunks(rows, chunk, goals, starts, host_body, batched, warm)
+            tasks, spans = _chunks(rows, width, goals, starts, setup, warm)
             if workers > 1 and len(tasks) > 1:
-                results = in_workers(payload, tasks, workers)
+                results = in_workers(setup, tasks, workers)
             else:
-                results = in_threads(
-                    lambda t: solve_chunk(host_body, batched, config, mesh, t), tasks, threads
-                )
+                results = in_threads(lambda t: solve_chunk(setup, mesh, t), tasks, threads)
             for src, piece in zip(spans, results):
                 run.count(piece, src.size, warm is not None)
                 run.store(src, piece, np.ones(src.size, bool))
@@ -269,7 +290,7 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
         warm = order = None
         anchors = solved[run.out["converged"][solved]]
         if k > 0:
-            warm, cost = _warm_inputs(run, rows, anchors, goals_local, starts, plan_waves[2])
+            warm, cost = _warm_inputs(run, rows, anchors, goals_local, starts, waves.angle_length)
             if warm is not None and not lanes:
                 order = np.argsort(cost, kind="stable")  # similar rows share a chunk
         if lanes:  # similar lanes share a cycle, the longest first
@@ -289,17 +310,10 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
                 if run.stats is not None:
                     run.stats["retried"] += int(failed.size)
         if lanes:
-            _certify(payload, rows, goals_local, starts, chunk, threads, run)
-        if k < len(schedule) - 1 and not isinstance(config[0], (Newton, FDNewton)):
-            _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run)
+            _certify(setup, rows, goals_local, starts, width, threads, run)
+        if k < len(schedule) - 1 and not isinstance(config.method, (Newton, FDNewton)):
+            _exact_jacobians(setup, rows, goals_local, starts, width, threads, run)
         solved = np.concatenate([solved, rows])
         run.final[rows] = True
         run.report()
     return run.out
-
-
-def new_run(n, k, n_unknowns, chunk, on_chunk, bar, stats):
-    return _Run(n, k, n_unknowns, chunk, on_chunk, bar, stats)
-
-
-__all__ = ["run_waves", "new_run", "PlanStatus"]

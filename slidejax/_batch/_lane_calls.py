@@ -20,10 +20,10 @@ import numpy as np
 
 from .._compiled import _aot
 from .._plan import _certify
-from .._plan._planner import Plan
+from .._plan._config import PlanConfig
+from .._plan._schema import PLAN_FIELDS
 from . import _lanes
 
-PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
 _KINDS = (("f", jnp.float64), ("i", jnp.int64), ("b", jnp.bool_))
 PACKED = ("f", "i", "b")  # a pool's packed lanes
 POOL_KEYS = PACKED + ("phase", "want")  # and what the host reads: phases, next evaluation's kind
@@ -58,20 +58,21 @@ def _unpack(packed: dict, template):
 
 
 class LaneCalls:
-    """The lanes' compiled calls for one body, configuration, width and number of simulations
-    per cycle: `first`, the pool made from the refill inputs `new`, and `cycle(pool, new,
-    refill) -> (plans, pool, steps)`. A pool is the packed dict, with its lanes' `phase`
-    under "phase" and whether their next evaluation is value only under "want"; `plans` a
-    dict of `Plan` fields. `value_only`: the cycle of a value pool (`_lanes.two_kinds`)."""
+    """The lanes' compiled calls for one body, configuration and width (lanes per pool):
+    `first`, the pool made from the refill inputs `new`, and `cycle(pool, new, refill) ->
+    (plans, pool, steps)`, one simulation per lane. A pool is the packed dict, with its lanes'
+    `phase` under "phase" and whether their next evaluation is value only under "want";
+    `plans` a dict of `Plan` fields. `value_only`: the cycle of a value pool
+    (`_lanes.two_kinds`)."""
 
-    def __init__(self, body, config, width: int, calls: int, new, value_only: bool = False):
+    def __init__(self, body, config: PlanConfig, width: int, new, value_only: bool = False):
         leaves, rebuild, identity = _aot.split(body)
         self.leaves = leaves
         new = tuple(new)
-        settings = (repr(config), identity, width, calls, value_only)
+        settings = (config.key(), identity, width, value_only)
 
         def wants(lanes):
-            return jax.vmap(lambda ln: _lanes.wants_value(config[0], ln))(lanes)
+            return jax.vmap(lambda ln: _lanes.wants_value(config.method, ln))(lanes)
 
         def template(b):
             return jax.eval_shape(lambda: _lanes.make_lanes(b, new, config))
@@ -87,7 +88,7 @@ class LaneCalls:
             def fn(leaves, packed, new, refill):
                 b = rebuild(leaves)
                 lanes = _unpack(packed, template(b))
-                out = _lanes.cycle_lanes(b, lanes, new, refill, config, calls, value_only)
+                out = _lanes.cycle_lanes(b, lanes, new, refill, config, value_only)
                 plans, lanes, steps, want = out
                 return {
                     **{f"plan_{k}": getattr(plans, k) for k in PLAN_FIELDS},
@@ -107,7 +108,7 @@ class LaneCalls:
         # A cycle that evaluates Jacobians (Newton's by forward mode, which fast compilation
         # slows by a quarter; FD Newton's, n + 1 problems) is the hot code of its method and
         # keeps XLA's defaults; a value cycle (Broyden's) runs ~5 % slower, for 1 s less compiling.
-        jacobians = _lanes.two_kinds(config[0]) and not value_only
+        jacobians = _lanes.two_kinds(config.method) and not value_only
         self._cycle = _aot.compiled(
             "lanes_cycle",
             cycle_fn,
@@ -118,13 +119,13 @@ class LaneCalls:
         )
 
     def cycle(self, pool: dict, new, refill):
-        """(plans after the cycle, the pool, ODE steps (calls, width))."""
+        """(plans after the cycle, the pool, ODE steps (width,))."""
         out = self._cycle(self.leaves, {k: pool[k] for k in PACKED}, tuple(new), refill)
         plans = {k: out[f"plan_{k}"] for k in PLAN_FIELDS}
         return plans, {k: out[k] for k in POOL_KEYS}, out["steps"]
 
 
-def _jacobians_executable(body, config, width: int):
+def _jacobians_executable(body, config: PlanConfig, width: int):
     """(run, leaves) of `_lanes.jacobians_at` for `width` rows."""
     leaves, rebuild, identity = _aot.split(body)
     example = (leaves, np.zeros((width, 3)), np.zeros((width, 3)))
@@ -136,12 +137,12 @@ def _jacobians_executable(body, config, width: int):
         return fn
 
     # forward mode, the hot code of the waves: XLA's own options (see `_aot.CPU_OPTIONS`)
-    key = (repr(config), identity)
+    key = (config.key(), identity)
     run = _aot.compiled("lanes_jacobians", make, example, ("jacobian",), key, fast_compile=False)
     return run, leaves
 
 
-def exact_jacobians(body, goals_local, velocities, config):
+def exact_jacobians(body, goals_local, velocities, config: PlanConfig):
     """`_lanes.jacobians_at` through `_aot`: (k, 3, 3) numpy, for (k, 3) inputs."""
     run, leaves = _jacobians_executable(body, config, len(goals_local))
     return np.asarray(run(leaves, np.asarray(goals_local, float), np.asarray(velocities, float))["jacobian"])
@@ -150,10 +151,10 @@ def exact_jacobians(body, goals_local, velocities, config):
 CHECK_FIELDS = tuple(_certify.Check.__dataclass_fields__)
 
 
-def _certify_executable(body, config, width: int):
+def _certify_executable(body, config: PlanConfig, width: int):
     """(run, leaves) of `_certify.step` vmapped over `width` rows."""
     leaves, rebuild, identity = _aot.split(body)
-    tol, settings = config[2], config[5]
+    tol, settings = config.tol, config.check_settings
     settings = _certify.settings_for(tol) if settings is None else settings
     rows = np.zeros((width, 3))
     example = (leaves, rows, rows, np.zeros((width, 3, 3)), rows, rows, rows, np.zeros(width, bool))
@@ -184,7 +185,7 @@ def certify_rows(body, goals_local, velocities, jacobians, poses, before, correc
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def prefetch(body, config, check_width: int, jacobian_width: int | None):
+def prefetch(body, config: PlanConfig, check_width: int, jacobian_width: int | None):
     """Compile the certifying (and, for waves, the exact-Jacobian) executables on threads of
     their own while the lanes compile theirs: independent programs compile side by side on
     the cores. A failure here is left to the real call to raise."""

@@ -63,7 +63,7 @@ class _Pool:
             st = np.asarray(steps)
             with lock:
                 stats["useful_steps"] += int(st.sum())
-                stats["executed_steps"] += int(self.width * st.max(axis=1).sum())
+                stats["executed_steps"] += int(self.width * st.max())
 
 
 def _exchange(jac: _Pool, val: _Pool):
@@ -82,11 +82,11 @@ def _exchange(jac: _Pool, val: _Pool):
         val.move_to(jac, back[: room.size], room)
 
 
-def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, stats, lock):
-    """Plan `rows` (input indices) through `width` lanes; `on_done(rows, fields)` gets each
-    batch of finished rows (numpy Plan fields). `warm` = (velocities, Jacobians) per row of
-    `rows`, start frame, or None. `stats` (a dict or None) collects useful and executed ODE
-    steps (under `lock`)."""
+def run_lanes(body, config, rows, goals, starts, warm, width, on_done, stats, lock):
+    """Plan `rows` (input indices) with the `PlanConfig` `config` through `width` lanes;
+    `on_done(rows, fields)` gets each batch of finished rows (numpy Plan fields). `warm` =
+    (velocities, Jacobians) per row of `rows`, start frame, or None. `stats` (a dict or None)
+    collects useful and executed ODE steps (under `lock`)."""
     n = rows.size
     cursor = [0]
 
@@ -107,14 +107,14 @@ def run_lanes(body, config, rows, goals, starts, warm, width, calls, on_done, st
         return new, refill, new_rows
 
     new, _, new_rows = inputs(width, np.arange(min(width, n)))
-    compiled = LaneCalls(body, config, width, calls, new)
+    compiled = LaneCalls(body, config, width, new)
     jac = _Pool(compiled, compiled.first, width)
     jac.row[:] = new_rows
     pools = [jac]
-    if two_kinds(config[0]):
+    if two_kinds(config.method):
         half = max(1, width // 2)
         empty_new, no_refill, _ = inputs(half, np.zeros(0, np.int64))
-        value_calls = LaneCalls(body, config, half, calls, empty_new, value_only=True)
+        value_calls = LaneCalls(body, config, half, empty_new, value_only=True)
         val = _Pool(value_calls, value_calls.first, half)
         jac.empty = val.empty = {k: a[0].copy() for k, a in val.arrays.items()}
         pools.append(val)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from .._plan._config import PlanConfig
 from .._plan._guess import ROUNDS, closed_form, model_jacobian, rescale
 from .._plan._planner import FORMULATIONS, outcome
 from .._solver._residuals import to_start_frame, velocity_to_world
@@ -80,14 +81,15 @@ def wants_value(method, lane: Lane, step=None) -> Bool[Array, ""]:
     return (lane.phase < START) | ((lane.phase == ITERATE) & method.value_trial(lane.state, step))
 
 
-def _config_parts(config):
-    method, formulation, tol, max_iterations, settings, _ = config
-    return method, FORMULATIONS[formulation](settings), tol, int(max_iterations)
+def _residual(config: PlanConfig):
+    """The shooting residual that `config` plans with."""
+    return FORMULATIONS[config.formulation](config.settings)
 
 
-def fresh(body, goal, start, warm_v, warm_jac, use_warm, row, config) -> Lane:
+def fresh(body, goal, start, warm_v, warm_jac, use_warm, row, config: PlanConfig) -> Lane:
     """A lane for one goal: at its first guess round, or warm at its first evaluation."""
-    method, residual, tol, max_iterations = _config_parts(config)
+    method, tol, max_iterations = config.method, config.tol, config.max_iterations
+    residual = _residual(config)
     goal_local = to_start_frame(goal, start)
     v0, _ = closed_form(body, goal_local)
     guess = jnp.where(use_warm, warm_v, v0)
@@ -119,7 +121,8 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     """One simulation for one lane, then its phase's update; returns (lane, ODE steps).
     A value-only cycle (`value_only`) advances the lanes that want a value evaluation and
     holds the rest; a Jacobian cycle the other way round (see `two_kinds`)."""
-    method, residual, tol, max_iterations = _config_parts(config)
+    method, tol, max_iterations = config.method, config.tol, config.max_iterations
+    residual = _residual(config)
     scale = tol.pose_scale()
     args = (body, lane.goal_local, tol)
     phase = lane.phase
@@ -202,18 +205,18 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     return lane, steps.astype(jnp.int32)
 
 
-def finish(lane: Lane, config):
+def finish(lane: Lane, config: PlanConfig):
     """The `Plan` of a finished lane (meaningless for lanes not DONE)."""
-    method, _, tol, _ = _config_parts(config)
+    method, tol = config.method, config.tol
     velocity = velocity_to_world(lane.y, lane.start)
     steps = jnp.where(lane.guess_solves > 0, lane.guess_steps, -1)
     return outcome(method, tol, lane.goal, lane.start, lane.y, velocity, lane.state, lane.guess_solves, steps)
 
 
-def cycle_lanes(body, lanes, new, refill, config, calls: int, value_only: bool = False):
-    """Refill the lanes marked `refill` with `new` goals, advance every lane by `calls`
-    simulations (value-only ones if `value_only`), and report every lane's Plan. Returns
-    (plans, lanes, steps (calls, L), wants value (L,)). Compiled by `_lane_calls.LaneCalls`
+def cycle_lanes(body, lanes, new, refill, config: PlanConfig, value_only: bool = False):
+    """Refill the lanes marked `refill` with `new` goals, advance every lane by one
+    simulation (value-only ones if `value_only`), and report every lane's Plan. Returns
+    (plans, lanes, ODE steps (L,), wants value (L,)). Compiled by `_lane_calls.LaneCalls`
     (once per body shape, configuration and kind of cycle)."""
     TRACES["lanes"] += 1
     made = make_lanes(body, new, config)
@@ -222,22 +225,25 @@ def cycle_lanes(body, lanes, new, refill, config, calls: int, value_only: bool =
     )
 
     def one(lanes, _):
-        lanes, steps = jax.vmap(lambda ln: advance(body, ln, config, value_only))(lanes)
-        return lanes, steps
+        return jax.vmap(lambda ln: advance(body, ln, config, value_only))(lanes)
 
-    lanes, steps = jax.lax.scan(one, lanes, None, calls)
+    # A scan of one step, not a plain call: XLA then compiles the simulation as a loop body,
+    # as it did when a cycle could run several, and the numbers stay bit for bit the same
+    # (inlined, Broyden's Jacobians move in their last bits, ~1e-15 relative).
+    lanes, steps = jax.lax.scan(one, lanes, None, 1)
+    steps = steps[0]
     plans = jax.vmap(lambda ln: finish(ln, config))(lanes)
-    return plans, lanes, steps, jax.vmap(lambda ln: wants_value(config[0], ln))(lanes)
+    return plans, lanes, steps, jax.vmap(lambda ln: wants_value(config.method, ln))(lanes)
 
 
-def make_lanes(body, new, config):
+def make_lanes(body, new, config: PlanConfig):
     """Fresh lanes for the refill inputs `new` = (goal, start, warm v, warm J, use warm, row)."""
     return jax.vmap(lambda g, s, v, j, u, r: fresh(body, g, s, v, j, u, r, config))(*new)
 
 
-def jacobians_at(body, goals_local, velocities, config):
+def jacobians_at(body, goals_local, velocities, config: PlanConfig):
     """d(final pose)/d(velocity) at each (start frame) velocity, by forward mode: n + 1 problems."""
-    method, residual, tol, _ = _config_parts(config)
+    residual, tol = _residual(config), config.tol
 
     def one(g, v):
         _, _, jac = value_and_jacobian(residual, v, (body, g, tol))

@@ -25,7 +25,7 @@ def _progress_bar(args, total, initial):
     return tqdm(total=total, initial=initial, unit="goal", desc="planning", file=sys.stderr, bar_format=fmt)
 
 
-PART = 1024  # goals per saved part file
+CALL_GOALS = 1024  # goals per plan_batch call (each `on_chunk` range is saved as one part file)
 
 
 def cmd_batch(args):
@@ -55,10 +55,11 @@ def cmd_batch(args):
     tag = None if shard is None else f"{shard[0]}/{shard[1]}"
     bar = _progress_bar(args, len(goals), writer.n_done)
     try:
-        # One plan_batch call per saved part: its warm-start waves stay inside the part, and a
-        # killed run loses at most one part of work.
-        parts = [(a, min(a + PART, stop)) for lo, stop in writer.missing() for a in range(lo, stop, PART)]
-        for a, b in parts:
+        # One plan_batch call per range of CALL_GOALS goals: its warm-start waves stay inside
+        # the range, and a killed run loses at most the unsaved chunks of one range.
+        step = CALL_GOALS
+        calls = [(a, min(a + step, stop)) for lo, stop in writer.missing() for a in range(lo, stop, step)]
+        for a, b in calls:
 
             def save(start, chunk, offset=a):
                 n = len(np.asarray(chunk.velocity))

@@ -31,16 +31,18 @@ AOT_COMMANDS = ("plan", "simulate")  # commands that keep whole executables (`_a
 
 def uses_aot(args) -> bool:
     """Whether this run keeps whole executables (`_aot`) rather than JAX's persistent cache:
-    the `AOT_COMMANDS`, and a `batch` that continuous batching plans (`_lane_calls`), under
-    the engine's own condition (`_engine.run_waves`: event form, one process, `_lanes.serves`)."""
+    the `AOT_COMMANDS`, and a `batch` that continuous batching plans (`_lane_calls`), as
+    the engine decides it (`_engine.uses_lanes`) for the `plan_batch` call of `cmd_batch`."""
     if args.command in AOT_COMMANDS:
         return True
-    if args.command != "batch" or args.formulation != "event" or args.workers > 1:
+    if args.command != "batch":
         return False
-    from .._batch._lanes import serves
+    from .._batch._api import _mesh
+    from .._batch._engine import uses_lanes
     from .._plan._planner import METHODS
 
-    return serves(METHODS[args.method]())
+    mesh = _mesh(None, args.workers)  # as `plan_batch` makes it: no devices given
+    return uses_lanes(METHODS[args.method](), args.formulation, workers=args.workers, mesh=mesh)
 
 
 def configure_cache(command: str = "batch", aot: bool | None = None) -> str | None:

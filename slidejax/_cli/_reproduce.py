@@ -147,7 +147,7 @@ def plan_shared(body, goal, start=(0.0, 0.0, 0.0), method="newton", formulation=
     """`plan` through one compiled planner per body shape, method and formulation, for given
     and automatic guesses alike (`_shared`; the CLI keeps it on disk).
 
-    **Returns:** a `PlanResult` (a `Plan`'s fields as numpy arrays); its `ode_solves`
+    **Returns:** a `Plan` of numpy arrays; its `ode_solves`
     include the automatic guess's simulations.
     """
     max_iterations = kw.pop("max_iterations", 40)

@@ -21,20 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from .._compiled import _aot, _cache
-from .._status import PlanStatus, SimulationStatus
+from .._plan._schema import PLAN_FIELDS, Plan, plan_fields
+from .._status import SimulationStatus
 
-PLAN_FIELDS = (
-    "velocity",
-    "stop_time",
-    "converged",
-    "iterations",
-    "ode_solves",
-    "residual",
-    "status",
-    "final_pose",
-    "history",
-    "iterates",
-)
 END_FIELDS = ("final_pose", "final_velocity", "stop_time", "status", "steps")
 
 
@@ -46,26 +35,6 @@ class Prepared:
     identity: tuple
     friction: str  # the friction strategy as code, for printing
     build: Callable  # () -> the body itself (needed only to compile)
-
-
-@dataclasses.dataclass
-class PlanResult:
-    """The fields of a `Plan` as numpy arrays (what `plan_shared` returns)."""
-
-    velocity: np.ndarray
-    stop_time: np.ndarray
-    converged: np.ndarray
-    iterations: np.ndarray
-    ode_solves: np.ndarray
-    residual: np.ndarray
-    status: np.ndarray
-    final_pose: np.ndarray
-    history: np.ndarray
-    iterates: np.ndarray
-
-    @property
-    def message(self):
-        return PlanStatus.describe(self.status)
 
 
 @dataclasses.dataclass
@@ -123,10 +92,10 @@ def prepared_file(path: Path, build: Callable) -> Prepared:
     return prepared
 
 
-def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max_iterations) -> PlanResult:
+def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max_iterations) -> Plan:
     """Plan through the compiled planner of this body shape, method and formulation, for
-    given (`guess`, world frame) and automatic (None) guesses alike; `ode_solves` include
-    the automatic guess's simulations."""
+    given (`guess`, world frame) and automatic (None) guesses alike: a `Plan` of numpy
+    arrays, whose `ode_solves` include the automatic guess's simulations."""
 
     def make():
         import jax
@@ -144,7 +113,7 @@ def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max
             v_local, _, rounds = initial_guess(sg_body, to_start_frame(goal, start), SolverSettings())
             first = jnp.where(auto, velocity_to_world(v_local, start), guess)
             p = plan(b, goal, start, method, formulation, first, max_iterations=max_iterations)
-            out = {k: getattr(p, k) for k in PLAN_FIELDS}
+            out = plan_fields(p)
             out["ode_solves"] = p.ode_solves + jnp.where(auto, rounds, 0)  # the automatic guess's IVPs
             return out
 
@@ -158,7 +127,7 @@ def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max
     first = zeros if auto else np.asarray(guess, dtype=float)
     pose = [np.asarray(x, dtype=float) for x in (goal, start)]
     out = run(prepared.leaves, *pose, first, np.array(auto))
-    return PlanResult(**{k: np.asarray(v) for k, v in out.items()})
+    return Plan(**{k: np.asarray(v) for k, v in out.items()})
 
 
 def simulate_shared(prepared: Prepared, velocity, start) -> EndResult:

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool
 
 from .._dynamics._simulate import SolverSettings, simulate
 from .._solver._residuals import (
@@ -30,7 +30,9 @@ from .._solver._residuals import (
 from .._solver._solvers import Broyden, FDNewton, Newton, _Shooting
 from .._status import PlanStatus
 from ._certify import certify
+from ._config import PlanConfig
 from ._guess import ROUNDS, initial_guess, model_jacobian
+from ._schema import PLAN_FIELDS, Plan, plan_fields
 
 METHODS = {
     "newton": Newton,
@@ -41,47 +43,6 @@ METHODS = {
     "fd_newton": FDNewton,
 }
 FORMULATIONS = {"event": EventResidual, "tpbv": BoundaryValueResidual}
-
-
-class Plan(eqx.Module):
-    """A planned initial velocity.
-
-    **Fields:** `velocity` (Xd0, Yd0, w0) world frame; `stop_time`; `converged` (it lands on
-    the goal within tolerance, certified by an accurate re-simulation with its own error
-    estimate included, `_certify`); `iterations`; `ode_solves` (initial-value problems: each
-    residual, each Jacobian column or finite difference, the automatic guess's, and the
-    certifying check's); `residual`, a bound on the landing error (m, rad): the larger of the
-    distance to the goal plus its error estimate and the angle miss plus its error estimate;
-    `status` (a `PlanStatus` code, `.message` reads it); `final_pose` of the check; `history`
-    (max |scaled residual| per iteration) and `iterates` (the unknowns per iteration, start
-    frame), NaN past the last iteration; `jacobian`, the root finder's last Jacobian of the
-    final pose (and for tpbv the speed) in the unknowns, start frame (exact for Newton, at its
-    last full evaluation: one converged step before the answer when the last trial was a value
-    trial; the secant estimate for Broyden); `steps`, the ODE steps of each guess round and
-    then of each iteration's evaluation (-1 past the last).
-
-    The root finder iterates on fast simulations; the certifying check re-simulates its answer
-    (Dopri8, steps chosen on their landing error) from the origin and moves it onto the start
-    pose, the motion being invariant under rigid motions. Where it misses, the velocity is
-    corrected (Newton steps) and checked again; a plan it cannot certify is UNCERTIFIED.
-    """
-
-    velocity: Float[Array, 3]
-    stop_time: Float[Array, ""]
-    converged: Bool[Array, ""]
-    iterations: Int[Array, ""]
-    ode_solves: Int[Array, ""]
-    residual: Float[Array, ""]
-    status: Int[Array, ""]
-    final_pose: Float[Array, 3]
-    history: Float[Array, " k"]
-    iterates: Float[Array, "k n"]
-    jacobian: Float[Array, "n n"] | None = None
-    steps: Int[Array, " m"] | None = None
-
-    @property
-    def message(self):
-        return PlanStatus.describe(self.status)
 
 
 def _resolve_method(method) -> _Shooting:
@@ -351,17 +312,20 @@ def plan(
         )
         guess = None
     inputs = (body, jnp.asarray(goal, dtype=float), start, guess, warm)
-    config = (solver, formulation, tol, int(max_iterations), settings, check_settings)
+    config = PlanConfig(solver, formulation, tol, int(max_iterations), settings, check_settings)
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(inputs)):
         return _plan_compiled(*inputs, config)
     body, goal, start, guess, warm = inputs
-    return _plan(body, goal, start, guess, *config[:5], warm, check_settings)
+    return _plan_configured(body, goal, start, guess, config, warm)
 
 
-PLAN_FIELDS = tuple(Plan.__dataclass_fields__)
+def _plan_configured(body, goal, start, guess, config: PlanConfig, warm=None) -> Plan:
+    """`_plan` with the options of `config`."""
+    solve = (config.method, config.formulation, config.tol, config.max_iterations, config.settings)
+    return _plan(body, goal, start, guess, *solve, warm, config.check_settings)
 
 
-def _plan_compiled(body, goal, start, guess, warm, config) -> Plan:
+def _plan_compiled(body, goal, start, guess, warm, config: PlanConfig) -> Plan:
     """`_plan` on concrete inputs, through a whole compiled executable (`_aot`): kept on
     disk, so that another process plans without tracing or compiling."""
     from .._compiled import _aot
@@ -372,10 +336,9 @@ def _plan_compiled(body, goal, start, guess, warm, config) -> Plan:
 
     def make():
         def fn(leaves, goal, start, guess, warm):
-            p = _plan(rebuild(leaves), goal, start, guess, *config[:5], warm, config[5])
-            return {k: getattr(p, k) for k in PLAN_FIELDS}
+            return plan_fields(_plan_configured(rebuild(leaves), goal, start, guess, config, warm))
 
         return fn
 
-    run = _aot.compiled("plan_one", make, args, PLAN_FIELDS, (repr(config), identity))
+    run = _aot.compiled("plan_one", make, args, PLAN_FIELDS, (config.key(), identity))
     return Plan(**run(*args))

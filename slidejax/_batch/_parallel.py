@@ -1,7 +1,8 @@
-"""Running chunks side by side: threads in this process (the default on CPU) or worker
-processes (`workers`).
+"""Parallel work: threads in this process (`in_threads`, the default on CPU: chunks, the
+lanes of each thread, certifying and Jacobian calls) or worker processes (`in_workers`,
+chunks only, `plan_batch(workers=...)`).
 
-XLA's CPU runtime releases the GIL while a compiled chunk runs, so two Python threads each
+XLA's CPU runtime releases the GIL while a compiled call runs, so two Python threads each
 calling the compiled planner keep two cores busy without a second process, a second
 compilation or pickling. Worker processes remain for bodies whose density function is
 wanted in isolation, or for machines where threads contend.
@@ -22,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
-from ._chunk import solve_chunk
+from ._chunk import BatchSetup, solve_chunk
 
 _CACHE = []
 _PLAN_HERE = True  # this process plans chunks too; tests turn it off to exercise the helpers
@@ -44,8 +45,8 @@ def in_threads(solve, tasks, threads: int):
         for t in tasks:
             yield solve(t)
         return
-    with ThreadPoolExecutor(max_workers=min(threads, len(tasks)), thread_name_prefix="slidejax") as pool:
-        futures = [pool.submit(solve, t) for t in tasks]
+    with ThreadPoolExecutor(max_workers=min(threads, len(tasks)), thread_name_prefix="slidejax") as executor:
+        futures = [executor.submit(solve, t) for t in tasks]
         try:
             for f in futures:
                 yield f.result()
@@ -55,18 +56,18 @@ def in_threads(solve, tasks, threads: int):
 
 
 def _worker_main():
-    """Entry of a worker process: read (body, config), then plan pickled chunks until EOF."""
+    """Entry of a worker process: read the `BatchSetup`, then plan pickled chunks until EOF."""
     results = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # stray prints go to stderr, the pipe carries only results
     source = sys.stdin.buffer
-    host_body, batched, config = pickle.load(source)
+    setup = pickle.load(source)
     while True:
         try:
             task = pickle.load(source)
         except EOFError:
             return
         try:
-            reply = ("ok", solve_chunk(host_body, batched, config, None, task))
+            reply = ("ok", solve_chunk(setup, None, task))
         except Exception:
             reply = ("error", traceback.format_exc())
         pickle.dump(reply, results)
@@ -102,16 +103,16 @@ def _child_environment() -> dict:
     return env
 
 
-def check_picklable(payload):
-    """ValueError unless the body and solver can travel to another process."""
-    fn = getattr(payload[0], "density_fn", None)
+def check_picklable(setup: BatchSetup) -> bytes:
+    """`setup` pickled; ValueError unless the body and solver can travel to another process."""
+    fn = getattr(setup.body, "density_fn", None)
     if fn is not None and getattr(fn, "__module__", None) == "__main__":
         raise ValueError(
             "workers > 1 sends the body to other processes, which cannot import a density "
             "function defined in __main__; move it to an importable module or use workers=1"
         )
     try:
-        return pickle.dumps(payload)
+        return pickle.dumps(setup)
     except Exception as e:
         raise ValueError(
             "workers > 1 sends the body and solver to other processes, so they must pickle "
@@ -120,7 +121,7 @@ def check_picklable(payload):
         ) from None
 
 
-def in_workers(payload, tasks, workers):
+def in_workers(setup: BatchSetup, tasks, workers):
     """Yield the results of `tasks` in order, planned here and by `workers - 1` subprocesses.
 
     This process plans chunks from the start (its compiled function may be warm); each
@@ -129,7 +130,7 @@ def in_workers(payload, tasks, workers):
     plain subprocesses fed through pipes rather than multiprocessing: nothing re-imports
     the caller's main module, so scripts need no `if __name__ == "__main__"` guard.
     """
-    blob = check_picklable(payload)
+    blob = check_picklable(setup)
     results, ready = [None] * len(tasks), [threading.Event() for _ in tasks]
     errors, stop, lock, cursor = [], threading.Event(), threading.Lock(), [0]
 
@@ -167,15 +168,14 @@ def in_workers(payload, tasks, workers):
             if i is not None:
                 ready[i].set()
 
-    env, code = _child_environment(), "from slidejax._batch._pool import _worker_main; _worker_main()"
+    env, code = _child_environment(), "from slidejax._batch._parallel import _worker_main; _worker_main()"
     procs = [
         subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         for _ in range(min(workers - 1, len(tasks) - 1))
     ]
-    threads = [threading.Thread(target=feed, args=(p,), daemon=True) for p in procs]
-    for t in threads:
+    feeders = [threading.Thread(target=feed, args=(p,), daemon=True) for p in procs]
+    for t in feeders:
         t.start()
-    host_body, batched, config = payload
     try:
         for i in range(len(tasks)):
             while not ready[i].is_set() and not errors:
@@ -183,7 +183,7 @@ def in_workers(payload, tasks, workers):
                 if j is None:
                     ready[i].wait(timeout=0.1)
                 else:
-                    results[j] = solve_chunk(host_body, batched, config, None, tasks[j])
+                    results[j] = solve_chunk(setup, None, tasks[j])
                     ready[j].set()
             if errors:
                 raise errors[0]
@@ -191,7 +191,7 @@ def in_workers(payload, tasks, workers):
             results[i] = None
     finally:
         stop.set()
-        for p, t in zip(procs, threads):
+        for p, t in zip(procs, feeders):
             if t.is_alive():  # still starting up or failed: not needed any more
                 p.kill()
             p.wait()
