@@ -138,18 +138,14 @@ def _mesh(devices, workers):
     return Mesh(np.array(devices), ("goals",), axis_types=(AxisType.Auto,))
 
 
-# Defaults of plan_batch, chosen by measurement (benchmarks/batch_throughput.py, see README):
-# Broyden from the closed-form model Jacobian (no finite differences), rtol 2e-8 with the
-# slide-to-rest step control (`_stop_step`: integration error of the final pose <= 1.5e-6
-# over 1024 planned launches, as plain PID control at 1e-7, in 28 steps instead of 73),
-# small chunks, warm-started waves.
+# Defaults of plan_batch, each the fastest measured (the docs' design notes): Broyden from the
+# closed-form model Jacobian (no finite differences), loose shots with the slide-to-rest step
+# control (the certifying check makes the landing exact), small chunks, warm-started waves.
 BATCH_METHOD = "broyden_model"
 BATCH_SETTINGS = SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)
 CHUNK = 64
-# Waves: 1/16 of the goals from the automatic guess, then all the rest warm-started from
-# them. Measured at N = 10,000 (pentagon, same run): 1/16 and 16: 582 plans/s, 5.11 IVPs;
-# 1/8 and 8: 502, 5.20; 1/16 and 4: 397, 5.38 (each anchor costs an exact Jacobian, and
-# lanes started from the guess vary more in steps than warm ones); 1/32 and 32: 573, 5.29.
+# Waves: 1/16 of the goals from the automatic guess, then all the rest warm-started from them
+# (each anchor costs an exact Jacobian, and cold lanes vary more in steps than warm ones).
 FIRST_WAVE = 1 / 16  # share of the goals planned from the automatic guess
 GROWTH = 16.0  # each later wave: (GROWTH - 1) x everything solved before it
 ANGLE_LENGTH = 0.5  # metres that one radian counts as when looking for the nearest goal

@@ -105,9 +105,8 @@ class LaneCalls:
         self.first = dict(make(leaves, new))
         packed = {k: self.first[k] for k in PACKED}
         keys = tuple(f"plan_{k}" for k in PLAN_FIELDS) + POOL_KEYS + ("steps",)
-        # A cycle that evaluates Jacobians (Newton's by forward mode, which fast compilation
-        # slows by a quarter; FD Newton's, n + 1 problems) is the hot code of its method and
-        # keeps XLA's defaults; a value cycle (Broyden's) runs ~5 % slower, for 1 s less compiling.
+        # A cycle that evaluates Jacobians is its method's hot code, which fast compilation
+        # slows most: it keeps XLA's defaults.
         jacobians = _lanes.two_kinds(config.method) and not value_only
         self._cycle = _aot.compiled(
             "lanes_cycle",

@@ -43,12 +43,8 @@ from . import _cache
 
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")
-# Fast compilation (`compiled(..., fast_compile=True)`): XLA's CPU compiler with its classic
-# (elemental) fusion emitters instead of the MLIR ones. The lanes' cycle of `plan_batch`'s
-# default (Broyden) compiles in 2.3 s instead of 3.4 s, so that a process's first call takes
-# 4.3 s instead of 6.0 s, for code ~5 % slower; forward-mode Jacobians run ~25 % slower
-# that way, so Newton's Jacobian cycle and the waves' exact Jacobians keep XLA's defaults
-# (benchmarks/batch_throughput.py). Empty: XLA's defaults everywhere.
+# Fast compilation (`compiled(..., fast_compile=True)`): XLA's classic CPU fusion emitters
+# compile faster for slightly slower code (measured in the docs' design notes). Empty: XLA's defaults.
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 DEFAULT = object()  # `use_folder`'s default: the user's cache, as the environment says
 _FOLDER: list = [DEFAULT]  # where executables are kept (`use_folder`)

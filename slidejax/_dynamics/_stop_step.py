@@ -5,13 +5,12 @@ motion is self-similar in the time left: the direction of (v, w L) settles like 
 it, so the step an error tolerance allows is a fixed share of the time left. diffrax's
 integral controller proposes the next step from the last one as if the problem were
 stationary; here the needed step shrinks by that share every step, so about every other
-step is rejected (measured: 74 steps, 40 accepted, for a typical planned launch at rtol 1e-7).
+step is rejected.
 
 `StopApproach` wraps a `diffrax.PIDController` and predicts the stop after each accepted
 step from the secant of the speed S over it, t* = t1 + S1 (t1 - t0) / (S0 - S1). Then:
 - **the proposal keeps its share of the time left**: it is scaled by (t* - t1) / (t* - t0),
-  the shrinking of the time left over the step just taken (no more reject-accept cycles:
-  37 steps, 34 accepted, the same accuracy of pose and velocity);
+  the shrinking of the time left over the step just taken (no more reject-accept cycles);
 - **no step lands past the stop**: the next step may take at most `fraction` of t* - t1,
   because past the stop the friction flips and the step would be rejected;
 - optionally (`weighted`) **velocity errors count in units of the landing**: weighted by
