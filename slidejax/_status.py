@@ -21,7 +21,7 @@ class _Coded(enum.IntEnum):
         raise NotImplementedError
 
     @classmethod
-    def describe(cls, code):
+    def describe(cls, code) -> str | list[str]:
         """Message for a code, or a list of messages for an array of codes."""
         arr = np.asarray(code)
         if arr.ndim == 0:

@@ -14,6 +14,7 @@ one: sj.Plan = sj.plan(triangle, (1.5, 2.0, 1.0), method=sj.Broyden(), tol=sj.To
 many: sj.Plan = sj.plan_batch(triangle, np.zeros((4, 3)) + (1.0, 0.5, 0.2))
 slide: sj.Trajectory = sj.simulate(triangle, one.velocity, settings=sj.SolverSettings())
 code: int = int(one.status)
-message: str = sj.PlanStatus.describe(code)
+message: str = sj.PlanStatus(code).message
+messages: str | list[str] = many.message  # one message per row
 strike: sj.StrikePlan = sj.plan_strike(triangle, (1.5, 2.0, 1.0))
 solvers: list[sj.Newton | sj.Broyden | sj.FDNewton] = [sj.Newton(), sj.Broyden(), sj.FDNewton()]

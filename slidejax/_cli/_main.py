@@ -181,7 +181,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--goals", type=Path, required=True, help="CSV (header X,Y,theta) or .npy (N, 3)")
     p.add_argument("--out", type=Path, required=True, help="output CSV, one row per goal in input order")
     _add_solver_options(p, "broyden_model")  # plan_batch's default
-    p.add_argument("--chunk-size", type=int, default=64, metavar="N", help="lanes per thread (in flight)")
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=64,
+        metavar="N",
+        help="rows per compiled call: lanes per thread, or goals per chunk",
+    )
     p.add_argument(
         "--threads", type=int, default=None, metavar="N", help="planning threads (default: CPU cores)"
     )
