@@ -16,8 +16,8 @@ import optimistix as optx
 import pytest
 
 import slidejax as sj
+from slidejax._solver._jacobians import value_and_fd_jacobian, value_and_jacobian
 from slidejax._solver._residuals import Tolerance
-from slidejax._solver._solvers import value_and_fd_jacobian, value_and_jacobian
 from slidejax._status import PlanStatus
 
 FAST = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
@@ -172,7 +172,7 @@ def test_broyden_update_satisfies_the_secant_condition():
     @jax.jit
     def update(s, step):
         state = sj.Broyden().init(fn, s, None, {}, None, None, frozenset())
-        return state.f, sj.Broyden()._trial(fn, s + step, None, state, step)
+        return state.f, sj.Broyden().trial(fn, s + step, None, state, step, by_value=False)
 
     f_old, (f_new, _, jac, solves, fresh) = update(s, step)
     np.testing.assert_allclose(jac @ step, f_new - f_old, rtol=1e-12)
@@ -259,7 +259,7 @@ def test_plugs_into_optx_root_find_beside_optx_newton(answers):
 def test_given_jacobian_takes_the_secant_pairs_and_is_required():
     """The planner's start for Broyden: J0, then each consecutive pair's secant condition,
     the last (to s itself) held exactly."""
-    from slidejax._solver._solvers import given_jacobian, secant_update
+    from slidejax._solver._jacobians import given_jacobian, secant_update
 
     j0 = jnp.eye(2)
     points, values = jnp.array([[0.0, 0.0], [1.0, 0.5]]), jnp.array([[0.0, 0.0], [2.0, 1.0]])
@@ -276,8 +276,6 @@ def test_given_jacobian_takes_the_secant_pairs_and_is_required():
 
 def test_vmapped_code_runs_newton_without_value_trials():
     """Under vmap a per-row lax.cond runs both branches: the chunked batch path drops them."""
-    from slidejax._solver._solvers import for_vmap
-
-    assert for_vmap(sj.Newton(value_margin=3.0)) == sj.Newton(value_trials=False, value_margin=3.0)
+    assert sj.Newton(value_margin=3.0).for_vmap() == sj.Newton(value_trials=False, value_margin=3.0)
     broyden = sj.Broyden()
-    assert for_vmap(broyden) is broyden
+    assert broyden.for_vmap() is broyden

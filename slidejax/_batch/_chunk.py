@@ -16,7 +16,6 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from .._plan._planner import Plan, _plan
-from .._solver._solvers import for_vmap
 
 # Counts traces of the chunk function (a trace happens once per compilation); tests read it
 # to check that one chunk size serves every batch length.
@@ -29,7 +28,7 @@ def _plan_chunk(
     body, goals, starts, warm, method, formulation, tol, max_iterations, settings, check, batched
 ):
     TRACES["chunk"] += 1
-    method = for_vmap(method)  # no per-row lax.cond: under vmap it would run both branches
+    method = method.for_vmap()  # no per-row lax.cond: under vmap it would run both branches
 
     def one(b, goal, start, v, jac):
         config = (method, formulation, tol, max_iterations, settings)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._plan import _certify as _certify_mod
 from .._plan._guess import ROUNDS
-from .._solver._solvers import FDNewton, Newton
+from .._solver import FDNewton, Newton
 from .._status import PlanStatus
 from . import _entry_order as _cost
 from . import _lane_calls, _lane_host, _lanes, _warm

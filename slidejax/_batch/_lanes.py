@@ -5,9 +5,10 @@ rows need from 2 to 20 iterations. Here the unit of lock-step is one initial-val
 problem instead: every lane holds the state of one plan (guess round, Broyden's first
 evaluation, or root-finder iteration), and one compiled call advances every lane by
 exactly one simulation, then the host hands finished lanes new goals. The arithmetic is
-`plan`'s own, piece by piece (`closed_form`, `rescale`, `given_jacobian`, the solver's
-`propose` / `evaluate` / `update` / `absorb` / `terminate`, `outcome`), so a lane lands
-where `plan` lands from the same start.
+`plan`'s own, piece by piece (`closed_form`, `rescale`, the solver's `given_start`, its
+`step` as `propose` / `trial` / `absorb`, `optx.root_find`'s loop as the solver's `running`,
+`outcome`), so a lane lands where `plan` lands from the same start. Lanes drive any
+`AbstractShootingSolver` through its declared interface only.
 
 Phases of a lane: 0 .. ROUNDS - 1 the guess rounds; START Broyden's first evaluation (the
 "given" initial Jacobian: model or warm); ITERATE root-finder steps; DONE (or empty).
@@ -23,13 +24,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._plan._guess import ROUNDS, closed_form, model_jacobian, rescale
 from .._plan._planner import FORMULATIONS, outcome
+from .._solver._base import ShootingState
+from .._solver._jacobians import value_and_jacobian
 from .._solver._residuals import to_start_frame, velocity_to_world
-from .._solver._solvers import Broyden, ShootingState, given_jacobian, value_and_jacobian
 
 TRACES = {"lanes": 0}  # traces of `cycle_lanes` (one per compilation), read by the tests
 
@@ -56,18 +57,14 @@ class Lane(eqx.Module):
 
 def serves(method) -> bool:
     """Whether lanes can run `method`: a start that is one plain evaluation."""
-    return bool(method._lazy_start) or _given(method)
-
-
-def _given(method):
-    return isinstance(method, Broyden) and method.initial_jacobian == "given"
+    return bool(method.evaluates_start_in_first_step or method.starts_from_given_jacobian)
 
 
 def two_kinds(method) -> bool:
     """Whether `method`'s evaluations come in two costs: value only (guess rounds, Newton's
     value trials) and value with a Jacobian (1 + n problems). Such lanes move between a
     Jacobian pool and a value pool, so that a value evaluation costs one problem."""
-    return bool(method._fresh_jacobian)
+    return bool(method.evaluation_gives_jacobian)
 
 
 def wants_value(method, lane: Lane, step=None) -> Bool[Array, ""]:
@@ -93,8 +90,8 @@ def fresh(body, goal, start, warm_v, warm_jac, use_warm, row, config) -> Lane:
     guess = jnp.where(use_warm, warm_v, v0)
     args = (body, goal_local, tol)
     f_struct, aux_struct = jax.eval_shape(lambda s: residual(s, args), guess)
-    state = method.lazy_state(guess, f_struct, aux_struct, max_iterations + 1)
-    first = START if _given(method) else ITERATE
+    state = method.unevaluated_state(guess, f_struct, aux_struct, max_iterations + 1)
+    first = START if method.starts_from_given_jacobian else ITERATE
     r = jnp.zeros((ROUNDS, 3))
     return Lane(
         row=jnp.asarray(row, jnp.int32),
@@ -129,11 +126,10 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     point = jnp.where(in_rounds, lane.guess, jnp.where(starting, lane.y, s_new))
     idle = (phase == DONE) | hold
     point = jnp.where(idle, 0.0, point)  # an idle lane: at rest, no steps
-    if value_only:
-        f, aux, jac_eval, solves = method.evaluate_value(residual, point, args, lane.state)
-    else:
-        f, aux, jac_eval, solves = method.evaluate(residual, point, args)
-    fresh = jnp.asarray(method._fresh_jacobian and not value_only)
+    # this cycle's kind of evaluation, at the point of the lane's phase: a trial of the
+    # solver's `step` when iterating (its Jacobian update is used only then)
+    trial = method.trial(residual, point, args, lane.state, step, by_value=value_only)
+    f, aux = trial.f, trial.aux
     steps = jnp.where(idle, 0, aux.steps)
 
     # guess round: initial_guess's rescaling; the last round hands over to the solver
@@ -143,11 +139,11 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     reached = lane.reached.at[k].set(aux.pose) if ROUNDS else lane.reached
     last_round = phase == ROUNDS - 1
     guess = jnp.where(last_round & ~jnp.all(jnp.isfinite(guess)), 0.0, guess)
-    after_rounds = jnp.where(last_round, START if _given(method) else ITERATE, phase + 1)
+    after_rounds = jnp.where(last_round, START if method.starts_from_given_jacobian else ITERATE, phase + 1)
     model = model_jacobian(body, guess)
 
     # Broyden's first evaluation, at lane.y: `init` with options {"jacobian", "secant"}
-    if _given(method):
+    if method.starts_from_given_jacobian:
         options = {"jacobian": lane.jac0 / scale[:, None]}
         warm = lane.guess_solves == 0  # a warm lane has no secant pairs
         options["secant"] = (
@@ -156,13 +152,12 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
                 warm, f, (jnp.where(jnp.isfinite(lane.reached), lane.reached, 0.0) - lane.goal_local) / scale
             ),
         )
-        started = method.started(point, f, aux, given_jacobian(options, point, f), solves, max_iterations + 1)
+        started = method.given_start(point, f, aux, options, max_iterations + 1)
     else:
         started = lane.state
 
-    # an iteration: propose / evaluate / update / absorb, as `_Shooting.step`
-    jac_new = method.update(lane.state, step, f, jac_eval)
-    y_it, state_it = method.absorb(lane.y, lane.state, s_new, singular, f, aux, jac_new, solves, fresh)
+    # an iteration: the solver's `step`, propose / trial / absorb
+    y_it, state_it = method.absorb(lane.y, lane.state, s_new, singular, trial)
 
     def pick(a, b, c):
         return jnp.where(in_rounds, a, jnp.where(starting, b, jnp.where(iterating, c, a)))
@@ -170,11 +165,9 @@ def advance(body, lane: Lane, config, value_only: bool = False) -> tuple[Lane, I
     state = jax.tree_util.tree_map(lambda b, c, a: pick(a, b, c), started, state_it, lane.state)
     y = pick(jnp.where(last_round, guess, lane.y), point, y_it)
     num_steps = lane.num_steps + iterating.astype(jnp.int32)
-    # optimistix's loop: terminate (with its finiteness check on the iterate before the step)
-    term, result = method.terminate(residual, lane.y, args, {}, state, frozenset())
-    ok_result = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(jnp.where(iterating, lane.y, y)))
-    limit = max_iterations + int(method._lazy_start)
-    running = ~term & ok_result & (num_steps < limit)
+    # optimistix's loop condition, on the iterate before the step (the start after `init`)
+    before = jnp.where(iterating, lane.y, y)
+    running = method.running(residual, before, args, state, num_steps, method.max_steps_for(max_iterations))
     solver_phase = starting | iterating
     new_phase = jnp.where(
         in_rounds, after_rounds, jnp.where(solver_phase & ~running, DONE, jnp.where(starting, ITERATE, phase))

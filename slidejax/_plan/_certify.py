@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
-from .._solver._solvers import secant_update
+from .._solver._jacobians import secant_update
 from .._status import SimulationStatus
 from ._guess import model_jacobian
 

@@ -9,6 +9,8 @@ dv/dp = -J^-1 dF/dp at the solution, never from differentiating through the iter
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import diffrax
 import equinox as eqx
 import jax
@@ -18,6 +20,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
+from .._solver import AbstractResidual, AbstractShootingSolver, Broyden, FDNewton, Newton
 from .._solver._residuals import (
     BoundaryValueResidual,
     EventResidual,
@@ -27,12 +30,11 @@ from .._solver._residuals import (
     velocity_to_start_frame,
     velocity_to_world,
 )
-from .._solver._solvers import Broyden, FDNewton, Newton, _Shooting
 from .._status import PlanStatus
 from ._certify import certify
 from ._guess import ROUNDS, initial_guess, model_jacobian
 
-METHODS = {
+METHODS: dict[str, Callable[[], AbstractShootingSolver]] = {
     "newton": Newton,
     "broyden": Broyden,
     "broyden_exact": lambda: Broyden(initial_jacobian="exact"),
@@ -40,7 +42,7 @@ METHODS = {
     "broyden_model": lambda: Broyden(initial_jacobian="given"),
     "fd_newton": FDNewton,
 }
-FORMULATIONS = {"event": EventResidual, "tpbv": BoundaryValueResidual}
+FORMULATIONS: dict[str, type[AbstractResidual]] = {"event": EventResidual, "tpbv": BoundaryValueResidual}
 
 
 class Plan(eqx.Module):
@@ -84,8 +86,8 @@ class Plan(eqx.Module):
         return PlanStatus.describe(self.status)
 
 
-def _resolve_method(method) -> _Shooting:
-    if isinstance(method, _Shooting):
+def _resolve_method(method) -> AbstractShootingSolver:
+    if isinstance(method, AbstractShootingSolver):
         return method
     if isinstance(method, str) and method in METHODS:
         return METHODS[method]()
@@ -146,7 +148,7 @@ def _plan(
     sg_body, sg_goal = jax.lax.stop_gradient((body, goal_local))
     scale = tol.pose_scale()
     options = {"history": max_iterations + 1}
-    given = isinstance(method, Broyden) and method.initial_jacobian == "given"
+    given = method.starts_from_given_jacobian
     if guess is None:
         v0, t0, jac0, secant, guess_solves, guess_steps = _automatic_start(sg_body, sg_goal, settings, warm)
         if given:
@@ -176,7 +178,7 @@ def _plan(
         args=(sg_body, sg_goal, tol),
         options=options,
         has_aux=True,
-        max_steps=max_iterations + int(method._lazy_start),  # a lazy start spends one evaluating s0
+        max_steps=method.max_steps_for(max_iterations),
         throw=False,
     )
     state = sol.state
@@ -184,16 +186,11 @@ def _plan(
     # the landing check, certified by an accurate simulation (and corrected where it misses)
     pose_jacobian = state.jac * scale[:, None] if residual.n_unknowns == 3 else jnp.full((3, 3), jnp.nan)
     check = certify(sg_body, sg_goal, v_star, pose_jacobian, tol, check)
-    v_star = jnp.where(solved(method, state), check.velocity, v_star)
+    v_star = jnp.where(method.converged(state), check.velocity, v_star)
     dyn, static = eqx.partition(body, eqx.is_inexact_array)
     v_local = _implicit(settings)(goal_local, dyn, static, v_star)
     velocity = velocity_to_world(v_local, start)
     return outcome(method, tol, goal, start, sol.value, velocity, state, guess_solves, guess_steps, check)
-
-
-def solved(method, state) -> Bool[Array, ""]:
-    """Whether the root finder ended on a residual within its tolerance."""
-    return state.ok & (method.norm(state.f) <= method.atol)
 
 
 def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_steps, check=None) -> Plan:
@@ -221,7 +218,7 @@ def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_st
         landed, residual = check.certified, jnp.max(check.bound(to_start_frame(goal, start)))
     landed = ok & (state.count >= 0) & landed
     missed = PlanStatus.NOT_LANDED if check is None else PlanStatus.UNCERTIFIED
-    is_solved = solved(method, state)
+    is_solved = method.converged(state)
     code = jnp.where(
         is_solved,
         jnp.where(landed, PlanStatus.CONVERGED, missed),

@@ -1,6 +1,19 @@
 """The shooting solvers (Newton, Broyden, FD-Newton) and the residual formulations they drive."""
 
+from ._base import AbstractShootingSolver
+from ._broyden import Broyden
+from ._fd_newton import FDNewton
+from ._formulation import AbstractResidual
+from ._newton import Newton
 from ._residuals import BoundaryValueResidual, EventResidual, Tolerance
-from ._solvers import Broyden, FDNewton, Newton
 
-__all__ = ["BoundaryValueResidual", "Broyden", "EventResidual", "FDNewton", "Newton", "Tolerance"]
+__all__ = [
+    "AbstractResidual",
+    "AbstractShootingSolver",
+    "BoundaryValueResidual",
+    "Broyden",
+    "EventResidual",
+    "FDNewton",
+    "Newton",
+    "Tolerance",
+]

@@ -21,14 +21,16 @@ simulation of the returned velocity instead of running it again.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float
 
 from .._dynamics._simulate import SolverSettings, accelerations, integrate, simulate, speed, status_of
 from .._status import SimulationStatus
+from ._formulation import AbstractResidual, Shot
 
 
 def rotation(theta):
@@ -62,24 +64,11 @@ class Tolerance(eqx.Module):
         return jnp.array([self.position, self.position, self.angle])
 
 
-class Shot(eqx.Module):
-    """What a residual evaluation simulated, from the origin (start frame).
-
-    **Fields:** `ok` (the simulation ended cleanly), `pose` at its end, `stop_time`, `steps`
-    (accepted ODE steps).
-    """
-
-    ok: Bool[Array, ""]
-    pose: Float[Array, 3]
-    stop_time: Float[Array, ""]
-    steps: Int[Array, ""]
-
-
-class EventResidual(eqx.Module):
+class EventResidual(AbstractResidual):
     """Final pose at the stop event minus the goal, unknowns (Xd0, Yd0, w0)."""
 
     settings: SolverSettings = SolverSettings()
-    n_unknowns = 3
+    n_unknowns: ClassVar[int] = 3
 
     def __call__(self, s, args):
         """`args` = (body, goal in the start frame, Tolerance); returns (scaled residual, Shot)."""
@@ -94,14 +83,11 @@ class EventResidual(eqx.Module):
         )
         return r, shot
 
-    def velocity(self, s):
-        return s[:3]
-
     def unknowns(self, velocity, stop_time):
         return velocity
 
 
-class BoundaryValueResidual(eqx.Module):
+class BoundaryValueResidual(AbstractResidual):
     """The paper's two-point boundary-value form, eqs. (13)-(18), unknowns (Xd0, Yd0, w0, T_f).
 
     The fourth condition says the body is at rest at T_f. Eq. (18) writes it Xd(1) = 0, but
@@ -127,7 +113,7 @@ class BoundaryValueResidual(eqx.Module):
 
     settings: SolverSettings = SolverSettings()
     terminal: str = eqx.field(static=True, default="speed")
-    n_unknowns = 4
+    n_unknowns: ClassVar[int] = 4
 
     def __check_init__(self):
         if self.terminal not in ("speed", "x_velocity"):
@@ -153,9 +139,6 @@ class BoundaryValueResidual(eqx.Module):
         ok = (code == SimulationStatus.STOPPED) | (code == SimulationStatus.NOT_STOPPED)
         shot = Shot(ok=ok, pose=end[:3], stop_time=tf * sol.ts[-1], steps=sol.stats["num_accepted_steps"])
         return r, shot
-
-    def velocity(self, s):
-        return s[:3]
 
     def unknowns(self, velocity, stop_time):
         return jnp.concatenate([velocity, jnp.reshape(stop_time, (1,))])

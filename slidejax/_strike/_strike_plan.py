@@ -21,8 +21,8 @@ from jaxtyping import Array, Float
 from .._body._boundary import Boundary
 from .._dynamics._simulate import SolverSettings, simulate
 from .._plan._planner import Plan, plan
+from .._solver._jacobians import value_and_jacobian
 from .._solver._residuals import Tolerance
-from .._solver._solvers import value_and_jacobian
 from .._status import SimulationStatus
 from ._strike import (
     EDGE,
