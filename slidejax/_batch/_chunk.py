@@ -22,7 +22,6 @@ from .._body._body import Body
 from .._plan._config import PlanConfig
 from .._plan._planner import _plan_configured
 from .._plan._schema import plan_fields
-from .._solver._solvers import for_vmap
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -39,7 +38,7 @@ class BatchSetup:
 @eqx.filter_jit
 def _plan_chunk(body, goals, starts, warm, config: PlanConfig, batched):
     # no per-row lax.cond: under vmap it would run both branches
-    config = dataclasses.replace(config, method=for_vmap(config.method))
+    config = dataclasses.replace(config, method=config.method.for_vmap())
 
     def one(b, goal, start, v, jac):
         return _plan_configured(b, goal, start, None, config, (v, jac, warm[2]))

@@ -25,7 +25,6 @@ import numpy as np
 from .._plan import _certify as _certify_mod
 from .._plan._guess import ROUNDS
 from .._plan._schema import Plan, unsolved_fields
-from .._solver._solvers import FDNewton, Newton
 from .._status import PlanStatus
 from . import _entry_order as _cost
 from . import _lane_calls, _lane_host, _lanes, _warm
@@ -253,7 +252,7 @@ def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, thread
     schedule = [valid] if waves is None else _warm.waves(valid, waves.first, waves.growth)
     lanes = uses_lanes(config.method, config.formulation, workers=workers, mesh=mesh, batched=setup.batched)
     if lanes:  # what the lanes will need after their first wave compiles beside them
-        exact = waves is not None and not isinstance(config.method, (Newton, FDNewton))
+        exact = waves is not None and not config.method.evaluation_gives_jacobian
         _lane_calls.prefetch(setup.body, config, CHECK_WIDTH, width if exact else None)
     lock = threading.Lock()
 
@@ -311,7 +310,7 @@ def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, thread
                     run.stats["retried"] += int(failed.size)
         if lanes:
             _certify(setup, rows, goals_local, starts, width, threads, run)
-        if k < len(schedule) - 1 and not isinstance(config.method, (Newton, FDNewton)):
+        if k < len(schedule) - 1 and not config.method.evaluation_gives_jacobian:
             _exact_jacobians(setup, rows, goals_local, starts, width, threads, run)
         solved = np.concatenate([solved, rows])
         run.final[rows] = True
