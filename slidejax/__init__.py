@@ -51,6 +51,8 @@ if TYPE_CHECKING:  # the same names, for type checkers and IDEs (`X as X` marks 
     from ._research import identify as identify
     from ._research import plan_robust as plan_robust
     from ._research import sensitivity as sensitivity
+    from ._solver import AbstractResidual as AbstractResidual
+    from ._solver import AbstractShootingSolver as AbstractShootingSolver
     from ._solver import BoundaryValueResidual as BoundaryValueResidual
     from ._solver import Broyden as Broyden
     from ._solver import EventResidual as EventResidual
@@ -86,7 +88,9 @@ _EXPORTS = {
         "_research",
     ),
     **dict.fromkeys(
-        ["BoundaryValueResidual", "Broyden", "EventResidual", "FDNewton", "Newton", "Tolerance"], "_solver"
+        ["AbstractResidual", "AbstractShootingSolver", "BoundaryValueResidual", "Broyden", "EventResidual"]
+        + ["FDNewton", "Newton", "Tolerance"],
+        "_solver",
     ),
     **dict.fromkeys(["PlanStatus", "SimulationStatus"], "_status"),
     **dict.fromkeys(

@@ -37,6 +37,7 @@ from .._dynamics._simulate import SolverSettings
 from .._plan._config import PlanConfig
 from .._plan._planner import FORMULATIONS, _resolve_method
 from .._plan._schema import Plan
+from .._solver import AbstractShootingSolver
 from .._solver._residuals import Tolerance
 from ._chunk import BatchSetup
 from ._engine import Run, Waves, run_waves
@@ -155,7 +156,7 @@ def plan_batch(
     body,
     goals,
     starts=None,
-    method=None,
+    method: str | AbstractShootingSolver | None = None,
     formulation: str = "event",
     *,
     chunk_size: int = CHUNK,

@@ -244,7 +244,7 @@ def plan(
     body,
     goal,
     start=(0.0, 0.0, 0.0),
-    method="newton",
+    method: str | AbstractShootingSolver = "newton",
     formulation: str = "event",
     guess=None,
     *,
