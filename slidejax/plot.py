@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._frames import rotate
+
 GOAL_STYLE = dict(edgecolor="tab:red", linestyle="--", linewidth=1.5, alpha=1.0)
 START_STYLE = dict(facecolor="lightgray", edgecolor="gray")
 
@@ -29,8 +31,7 @@ def _figure(width=6.4, height=4.8):
 def world_outlines(body, pose):
     """Each region's outline (k, 2) placed at `pose` (X, Y, theta) in the world frame."""
     x, y, th = (float(c) for c in np.asarray(pose)[:3])
-    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    return [np.asarray(o) @ rot.T + np.array([x, y]) for o in body.outlines]
+    return [rotate(np.asarray(o), th) + np.array([x, y]) for o in body.outlines]
 
 
 def draw_body(ax, body, pose=(0.0, 0.0, 0.0), com=True, **style):
@@ -227,9 +228,8 @@ def draw_strike(ax, body, strike, pose=(0.0, 0.0, 0.0), **style):
     if style:
         raise ValueError(f"draw_strike takes color, linewidth, length and label; got {sorted(style)}")
     x, y, th = (float(c) for c in np.asarray(pose)[:3])
-    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    tip = rot @ point + np.array([x, y])
-    tail = tip - length * (rot @ np.asarray(strike.direction, dtype=float))
+    tip = rotate(point, th) + np.array([x, y])
+    tail = tip - length * rotate(np.asarray(strike.direction, dtype=float), th)
     ax.annotate("", xy=tip, xytext=tail, arrowprops=dict(arrowstyle="-|>", color=color, lw=width))
     # annotate does not move the data limits; the line does, and carries the legend label.
     ax.plot([tail[0], tip[0]], [tail[1], tip[1]], "-", color=color, linewidth=width, label=label)

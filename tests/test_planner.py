@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import slidejax as sj
+from slidejax._frames import rotation
 from slidejax._plan._planner import _plan
-from slidejax._solver._residuals import rotation
 
 ROWS = 6  # plans per compiled call
 RULE = sj.GaussQuadrature(order=4, subdivisions=1)

@@ -14,13 +14,8 @@ from hypothesis import strategies as st
 
 import slidejax as sj
 from slidejax._dynamics._simulate import speed
-from slidejax._solver._residuals import (
-    Tolerance,
-    rotation,
-    to_start_frame,
-    velocity_to_start_frame,
-    velocity_to_world,
-)
+from slidejax._frames import rotation, to_start_frame, to_world, velocity_to_start_frame, velocity_to_world
+from slidejax._solver._residuals import Tolerance
 
 TOL = Tolerance()
 
@@ -173,10 +168,28 @@ poses = st.tuples(
 @settings(max_examples=25, deadline=None)
 @given(goal=poses, start=poses, v=poses)
 def test_start_frame_round_trips(goal, start, v):
-    local = np.asarray(to_start_frame(goal, start))
-    back = np.asarray(rotation(start[2])) @ local[:2] + start[:2]
-    np.testing.assert_allclose(back, goal[:2], atol=1e-12)
-    np.testing.assert_allclose(local[2], goal[2] - start[2], atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(local[:2]), np.linalg.norm(goal[:2] - start[:2]), atol=1e-12)
-    w = np.asarray(velocity_to_world(velocity_to_start_frame(v, start), start))
-    np.testing.assert_allclose(w, v, atol=1e-12)
+    for array in (np.asarray, jnp.asarray):  # numpy in, numpy arithmetic; otherwise jax's
+        local = to_start_frame(array(goal), array(start))
+        assert isinstance(local, np.ndarray) == (array is np.asarray)
+        local = np.asarray(local)
+        back = np.asarray(rotation(start[2])) @ local[:2] + start[:2]
+        np.testing.assert_allclose(back, goal[:2], atol=1e-12)
+        np.testing.assert_allclose(local[2], goal[2] - start[2], atol=1e-12)
+        np.testing.assert_allclose(
+            np.linalg.norm(local[:2]), np.linalg.norm(goal[:2] - start[:2]), atol=1e-12
+        )
+        np.testing.assert_allclose(to_world(array(local), array(start)), goal, atol=1e-12)
+        w = np.asarray(velocity_to_world(velocity_to_start_frame(array(v), array(start)), array(start)))
+        np.testing.assert_allclose(w, v, atol=1e-12)
+
+
+def test_frames_broadcast_over_rows():
+    """A batch of poses against one start, or against a start each, row by row as one at a time."""
+    rng = np.random.default_rng(3)
+    poses, starts = rng.uniform(-3, 3, (5, 3)), rng.uniform(-3, 3, (5, 3))
+    for fn in (to_start_frame, to_world, velocity_to_start_frame, velocity_to_world):
+        rows = np.stack([np.asarray(fn(jnp.asarray(p), jnp.asarray(s))) for p, s in zip(poses, starts)])
+        np.testing.assert_allclose(fn(poses, starts), rows, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(fn(jnp.asarray(poses), jnp.asarray(starts)), rows, rtol=1e-14, atol=1e-14)
+        one = np.stack([np.asarray(fn(jnp.asarray(p), jnp.asarray(starts[0]))) for p in poses])
+        np.testing.assert_allclose(fn(poses, starts[0]), one, rtol=1e-14, atol=1e-14)

@@ -22,8 +22,8 @@ N_MC, SIGMA = 48, 1e-3
 @pytest.fixture(scope="module")
 def body():
     # The paper's smoothed cloud: with exact (unsmoothed) area friction the tangents are only
-    # continuous where the rotation centre crosses the boundary, and at rtol 1e-9 autodiff
-    # through the solve is then good to ~4e-5, not 1e-7 (see README, "Friction models").
+    # continuous where the rotation centre crosses the boundary, too rough for these checks
+    # (README, "Friction models").
     return sj.Body.polygon(TRIANGLE, 200.0, MU, G, friction=sj.GaussQuadrature())
 
 

@@ -15,6 +15,7 @@ import threading
 import jax
 import numpy as np
 
+from .._frames import to_start_frame, to_world, velocity_to_start_frame, velocity_to_world
 from .._plan import _certify as _certify_mod
 from .._plan._guess import ROUNDS
 from .._solver._solvers import FDNewton, Newton
@@ -88,7 +89,7 @@ def _warm_inputs(run, rows, anchors, goals_local, starts, length):
     if anchors.size == 0:
         return None, None
     near = anchors[_warm.nearest(goals_local[rows], goals_local[anchors], length)]
-    v_anchor = _warm.velocity_start_frame(out["velocity"][near], starts[near])
+    v_anchor = velocity_to_start_frame(out["velocity"][near], starts[near])
     v, jac = _warm.predict(goals_local[rows], goals_local[near], v_anchor, out["jacobian"][near])
     cost = np.sum(np.maximum(out["steps"][near], 0), axis=1)
     return (v, jac), cost
@@ -118,7 +119,7 @@ def _exact_jacobians(payload, rows, goals_local, starts, chunk, threads, run):
     a chunk at a time on `threads` threads: the next wave waits for them."""
     host_body, _, config = payload
     rows = rows[run.out["converged"][rows]]
-    v = _warm.velocity_start_frame(run.out["velocity"][rows], starts[rows])
+    v = velocity_to_start_frame(run.out["velocity"][rows], starts[rows])
     run.out["jacobian"][rows] = _jacobians(host_body, goals_local[rows], v, config, chunk, threads)
     run.out["ode_solves"][rows] += 4
 
@@ -136,7 +137,7 @@ def _certify(payload, rows, goals_local, starts, chunk, threads, run):
     # rows of similar cost share a vmapped call: by the steps of their last loose simulation
     todo = todo[np.argsort(_last_steps(out["steps"][todo]), kind="stable")]
     width = CHECK_WIDTH
-    v = _warm.velocity_start_frame(out["velocity"][todo], starts[todo])
+    v = velocity_to_start_frame(out["velocity"][todo], starts[todo])
     jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
     before, best = (v, pose), None  # the secant's far end; the best checks so far
     for attempt in range(_certify_mod.CORRECTIONS + 1):
@@ -197,8 +198,8 @@ def _last_steps(steps):
 
 def _record_checks(out, rows, checks, starts, goals_local):
     """Write certifying simulations into the rows' `Plan` fields (world frame)."""
-    out["velocity"][rows] = _warm.velocity_world(checks["velocity"], starts[rows])
-    out["final_pose"][rows] = _warm.pose_world(checks["pose"], starts[rows])
+    out["velocity"][rows] = velocity_to_world(checks["velocity"], starts[rows])
+    out["final_pose"][rows] = to_world(checks["pose"], starts[rows])
     miss, error = checks["pose"] - goals_local[rows], checks["error"]
     dist = np.hypot(miss[:, 0], miss[:, 1]) + np.hypot(error[:, 0], error[:, 1])
     out["residual"][rows] = np.maximum(dist, np.abs(miss[:, 2]) + error[:, 2])  # as `_certify.bound`
@@ -222,7 +223,7 @@ def run_waves(payload, mesh, goals, starts, good, chunk, threads, workers, plan_
     if valid.size == 0:
         run.report()
         return run.out
-    goals_local = _warm.start_frame(goals, starts)
+    goals_local = to_start_frame(goals, starts)
     schedule = [valid] if plan_waves is None else _warm.waves(valid, plan_waves[0], plan_waves[1])
     # Lanes serve the solvers whose start is one plain evaluation (Newton's lazy start,
     # Broyden from a given Jacobian); Broyden's finite-difference or exact start uses chunks.

@@ -26,9 +26,9 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from .._frames import to_start_frame, velocity_to_world
 from .._plan._guess import ROUNDS, closed_form, model_jacobian, rescale
 from .._plan._planner import FORMULATIONS, outcome
-from .._solver._residuals import to_start_frame, velocity_to_world
 from .._solver._solvers import Broyden, ShootingState, given_jacobian, value_and_jacobian
 
 TRACES = {"lanes": 0}  # traces of `cycle_lanes` (one per compilation), read by the tests

@@ -17,34 +17,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def start_frame(goals, starts):
-    """Goals seen from their starts (rigid-motion invariance), numpy, (N, 3)."""
-    with np.errstate(invalid="ignore"):  # non-finite rows are never planned
-        c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
-        d = goals[:, :2] - starts[:, :2]
-        return np.stack(
-            [c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], goals[:, 2] - starts[:, 2]], axis=1
-        )
-
-
-def velocity_start_frame(velocity, starts):
-    c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
-    v = velocity
-    return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
-
-
-def velocity_world(velocity, starts):
-    """Start-frame velocities back in the world frame (`velocity_start_frame` undone)."""
-    c, s = np.cos(starts[:, 2]), np.sin(starts[:, 2])
-    v = velocity
-    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
-
-
-def pose_world(pose, starts):
-    """Start-frame poses (slides from the origin) moved onto the world start poses."""
-    return starts + velocity_world(pose, starts)
-
-
 def waves(rows: np.ndarray, first: int, growth: float, seed: int = 0) -> list[np.ndarray]:
     """Split `rows` into waves: `first` rows, then growing by `growth` (the last takes the rest)."""
     order = rows[np.random.default_rng(seed).permutation(rows.size)]

@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._dynamics._simulate import simulate, time_bound
+from .._frames import velocity_to_world
 from .._friction import CentredRule, GaussQuadrature
-from .._solver._residuals import velocity_to_world
 from .._status import PlanStatus
 from . import _shared
 from ._io import load_body

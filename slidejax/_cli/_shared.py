@@ -133,8 +133,8 @@ def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max
         import jax.numpy as jnp
 
         from .._dynamics._simulate import SolverSettings
+        from .._frames import to_start_frame, velocity_to_world
         from .._plan._planner import initial_guess, plan
-        from .._solver._residuals import to_start_frame, velocity_to_world
 
         _, rebuild, _ = _aot.split(prepared.build())
 

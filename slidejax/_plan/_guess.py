@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
-from .._solver._residuals import rotation
+from .._frames import rotate
 
 
 def _spin_deceleration(body):
@@ -82,7 +82,7 @@ def rescale(goal_local, velocity, reached, stop_time):
     turn = jnp.arctan2(reached[0] * d[1] - reached[1] * d[0], jnp.dot(reached[:2], d))
     turn = jnp.where((got > 0) & (dist > 0), turn, 0.0)
     scale, spin = _ratio(dist, got), _ratio(dth, reached[2])
-    v = scale * (rotation(turn) @ velocity[:2])
+    v = scale * rotate(velocity[:2], turn)
     return jnp.concatenate([v, (velocity[2] * spin)[None]]), stop_time * jnp.maximum(scale, spin)
 
 

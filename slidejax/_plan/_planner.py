@@ -18,15 +18,8 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
-from .._solver._residuals import (
-    BoundaryValueResidual,
-    EventResidual,
-    Tolerance,
-    rotation,
-    to_start_frame,
-    velocity_to_start_frame,
-    velocity_to_world,
-)
+from .._frames import rotation, to_start_frame, to_world, velocity_to_start_frame, velocity_to_world
+from .._solver._residuals import BoundaryValueResidual, EventResidual, Tolerance
 from .._solver._solvers import Broyden, FDNewton, Newton, _Shooting
 from .._status import PlanStatus
 from ._certify import certify
@@ -211,7 +204,7 @@ def outcome(method, tol, goal, start, y, velocity, state, guess_solves, guess_st
         pose_local, stop_time, ok, shots = shot.pose, shot.stop_time, shot.ok, 0
     else:
         pose_local, stop_time, ok, shots = check.pose, check.stop_time, check.stopped, check.shots
-    pose = jnp.concatenate([start[:2] + rotation(start[2]) @ pose_local[:2], start[2:3] + pose_local[2:3]])
+    pose = to_world(pose_local, start)
     error = jax.lax.stop_gradient(pose) - goal
     # d(final pose)/d(goal) = I at a landed plan: the pose follows the goal it lands on.
     final_pose = goal + jax.lax.stop_gradient(error)

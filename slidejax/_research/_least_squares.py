@@ -3,7 +3,7 @@
 Both minimise a mean of squared residuals r(theta) of a few parameters, each residual a
 simulated final pose. One compiled function returns r and its forward-mode Jacobian J; the
 optax phase steps along the gradient 2 J^T r / n and the refinement is Levenberg-Marquardt
-on (r, J), so a whole fit costs one compilation (plus optax's own, which is tiny).
+(`_solver._marquardt`) on (r, J), so a whole fit compiles the simulation once.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import optimistix as optx
+
+from .._solver._marquardt import Marquardt
 
 
 @eqx.filter_jit
@@ -67,46 +69,28 @@ def descend(evaluate, theta, free, optimizer, steps, scale, first=None):
     return best, history
 
 
-def levenberg_marquardt(evaluate, theta, out, free, steps, scale, xtol=1e-10, ftol=1e-14, max_step=np.inf):
-    """Levenberg-Marquardt on the residual vector, free entries of theta only.
+def levenberg_marquardt(evaluate, theta, out, free, steps, scale, max_step=np.inf):
+    """Levenberg-Marquardt (`Marquardt`) on the residual vector, free entries of theta only.
 
-    Step (J^T J + lam diag(J^T J)) d = -J^T r (Marquardt's scaling, so the damping is
-    invariant to the units of each parameter); lam shrinks on success and grows on failure.
-    Reuses the compiled `evaluate` of the optax phase, so the refinement costs no compile.
-    `max_step` caps max |step| (a trust region: for log-parameters, 0.5 is a factor 1.65),
-    so that a far start does not jump into a basin where a density collapses to zero.
-    Returns (theta, evaluation, iterations, losses of the accepted steps).
+    Each trial is one call of the compiled `evaluate` of the optax phase (`out` is its
+    evaluation at `theta`); the steps themselves are numpy, so nothing more compiles.
+    `max_step` caps each |step| (for log-parameters, 0.5 is a factor 1.65), so that a far
+    start does not jump into a basin where a density collapses to zero.
+    Returns (theta, evaluation, trials evaluated, losses of the accepted steps).
     """
-    lam, losses, iterations = 1e-3, [], 0
-    r = np.asarray(out[0])
-    cost = float(r @ r)
-    for iterations in range(1, steps + 1):
-        jac = np.asarray(out[1])[:, free]
-        if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(r))):
-            break  # nothing to linearise (a simulation failed at the start point)
-        a, g = jac.T @ jac, jac.T @ r
-        d = np.maximum(np.diag(a), 1e-12 * max(np.max(np.diag(a)), 1e-300))
-        try:
-            step = np.linalg.solve(a + lam * np.diag(d), -g)
-        except np.linalg.LinAlgError:
-            step = np.linalg.lstsq(a + lam * np.diag(d), -g, rcond=None)[0]
-        step = step * min(1.0, max_step / max(np.max(np.abs(step)), 1e-300))
+    method = Marquardt(max_step=max_step)
+    r0 = np.asarray(out[0])
+    state = method.update(method.init(theta[free], r0.shape[0]), r0, True, np.asarray(out[1])[:, free])
+    losses, iterations = [], 0
+    while iterations < steps and not bool(method.stop(state)):
         trial = theta.copy()
-        trial[free] += step
+        trial[free] = np.asarray(state.trial)
         new = evaluate(trial)
-        r_new = np.asarray(new[0])
-        cost_new = float(r_new @ r_new)
-        if np.isfinite(cost_new) and np.all(np.isfinite(np.asarray(new[1]))) and cost_new <= cost:
-            small = np.max(np.abs(step)) <= xtol * (1.0 + np.max(np.abs(theta[free])))
-            flat = cost - cost_new <= ftol * cost + 1e-300
-            theta, out, r, cost, lam = trial, new, r_new, cost_new, max(lam / 3.0, 1e-12)
-            losses.append(cost / scale)
-            if small or flat:
-                break
-        else:
-            lam *= 4.0
-            if lam > 1e12:
-                break
+        iterations += 1
+        state = method.update(state, np.asarray(new[0]), True, np.asarray(new[1])[:, free])
+        if bool(state.accepted):
+            theta, out = trial, new
+            losses.append(float(state.cost) / scale)
     return theta, out, iterations, losses
 
 

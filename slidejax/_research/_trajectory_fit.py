@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._dynamics._simulate import SolverSettings, simulate
-from .._solver._residuals import rotation
+from .._frames import rotate
 
 
 class Observations(eqx.Module):
@@ -94,14 +94,14 @@ def com_frame(offset, start, velocity):
     `offset` is the COM minus the reference point, in the body's orientation-free frame
     (the as-given frame axes): zero for the COM frame, `body.com` for the as-given origin.
     """
-    c = rotation(start[2]) @ offset
+    c = rotate(offset, start[2])
     spin = velocity[2] * jnp.stack([-c[1], c[0]])  # w z x c
     return start.at[:2].add(c), velocity.at[:2].add(spin)
 
 
 def reference_pose(offset, pose):
     """COM pose -> pose of the reference point: point = COM - R(theta) offset."""
-    return pose.at[:2].add(-(rotation(pose[2]) @ offset))
+    return pose.at[:2].add(-rotate(offset, pose[2]))
 
 
 def predict(body, velocities, starts, times, as_given, settings: SolverSettings, adjoint):

@@ -1,8 +1,8 @@
 """Shooting residuals: what the root finders drive to zero (paper section III).
 
 The problem is invariant under rigid motions of the plane, so every residual is posed from
-the origin: the goal is expressed in the start frame (`to_start_frame`), and the planned
-translational velocity is rotated back to the world frame (`velocity_to_world`).
+the origin: the goal is expressed in the start frame (`_frames.to_start_frame`), and the
+planned translational velocity is rotated back to the world frame (`_frames.velocity_to_world`).
 
 - `EventResidual` (default): unknowns s = (Xd0, Yd0, w0); the simulation ends at the stop
   event and the residual is final pose - goal.
@@ -29,25 +29,6 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, accelerations, integrate, simulate, speed, status_of
 from .._status import SimulationStatus
-
-
-def rotation(theta):
-    c, s = jnp.cos(theta), jnp.sin(theta)
-    return jnp.array([[c, -s], [s, c]])
-
-
-def to_start_frame(goal, start) -> Float[Array, 3]:
-    """The goal pose seen from the start pose (start frame at the origin)."""
-    d = rotation(start[2]).T @ (goal[:2] - start[:2])
-    return jnp.concatenate([d, goal[2:3] - start[2:3]])
-
-
-def velocity_to_world(v_local, start) -> Float[Array, 3]:
-    return jnp.concatenate([rotation(start[2]) @ v_local[:2], v_local[2:3]])
-
-
-def velocity_to_start_frame(v_world, start) -> Float[Array, 3]:
-    return jnp.concatenate([rotation(start[2]).T @ v_world[:2], v_world[2:3]])
 
 
 class Tolerance(eqx.Module):

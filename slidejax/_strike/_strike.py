@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._body._boundary import Boundary, boundary_at, build_boundary
-from .._solver._residuals import rotation
+from .._frames import rotate, unrotate
 from .._status import _Coded
 
 EDGE, VERTEX, NO_FEATURE = 0, 1, -1
@@ -125,8 +125,7 @@ def _strike_for_velocity(
 ) -> Strike:
     """Traceable core of `strike_for_velocity`."""
     velocity, start = jnp.asarray(velocity, dtype=float), jnp.asarray(start, dtype=float)
-    rot = rotation(start[2])
-    vb, w = rot.T @ velocity[:2], velocity[2]
+    vb, w = unrotate(velocity[:2], start[2]), velocity[2]
     speed = jnp.sqrt(jnp.sum(vb**2))
     lgyr = jnp.sqrt(body.inertia / body.mass)
     no_motion = (speed == 0) & (w == 0)
@@ -174,7 +173,6 @@ def _strike_for_velocity(
     return _placed(
         point,
         start,
-        rot,
         feature,
         impulse=impulse,
         direction=u,
@@ -187,10 +185,13 @@ def _strike_for_velocity(
     )
 
 
-def _placed(point, start, rot, feature, **fields) -> Strike:
-    """A `Strike` at body-frame `point`, placed in the world by the start pose (`rot` its rotation)."""
+def _placed(point, start, feature, **fields) -> Strike:
+    """A `Strike` at body-frame `point`, placed in the world by the start pose."""
     return Strike(
-        point=point, point_world=start[:2] + rot @ point, feature=feature.astype(jnp.int32), **fields
+        point=point,
+        point_world=start[:2] + rotate(point, start[2]),
+        feature=feature.astype(jnp.int32),
+        **fields,
     )
 
 
@@ -279,13 +280,11 @@ def strike_map(body, boundary: Boundary, loop, params, alpha_max, p_scale, start
     ang = phi + alpha_max * jnp.tanh(beta)
     u = jnp.stack([jnp.cos(ang), jnp.sin(ang)])
     mag = p_scale * jnp.exp(gamma)
-    rot = rotation(start[2])
-    impulse = mag * (rot @ u)
+    impulse = mag * rotate(u, start[2])
     dev = wrap(ang - axis)
     return _placed(
         point,
         start,
-        rot,
         feature,
         magnitude=mag,
         impulse=impulse,

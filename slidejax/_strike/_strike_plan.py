@@ -3,8 +3,8 @@
 Exact mode realises the planned velocity with one impulse (`strike_for_velocity`). With
 `nearest=True` the strike is searched for directly: its parameters (contact along the
 boundary, angle in the cone, magnitude) map onto feasible strikes only (`strike_map`), and
-Levenberg-Marquardt through the differentiable simulator, from several contacts at once,
-minimises the distance from the landing pose to the goal.
+Levenberg-Marquardt (`_solver._marquardt`) through the differentiable simulator, from
+several contacts at once, minimises the distance from the landing pose to the goal.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from jaxtyping import Array, Float
 from .._body._boundary import Boundary
 from .._dynamics._simulate import SolverSettings, simulate
 from .._plan._planner import Plan, plan
+from .._solver._marquardt import Marquardt
 from .._solver._residuals import Tolerance
 from .._solver._solvers import value_and_jacobian
 from .._status import SimulationStatus
@@ -37,15 +38,17 @@ from ._strike import (
     strike_velocity,
 )
 
-MAX_STEP = jnp.array([0.25, 2.0, 1.0])
+# A trust region in parameter space: a quarter of the loop, 2 in beta (tanh saturates), a
+# factor e in magnitude; beyond these a linear model of the landing pose means nothing.
+SEARCH = Marquardt(max_step=np.array([0.25, 2.0, 1.0]), xtol=0.0, ftol=0.0, min_cost=1e-24, max_damping=1e10)
 
 
 def _search(body, boundary, goal, start, y0, loop, alpha_max, p_scale, settings, iterations):
-    """Levenberg-Marquardt from one start on |(final pose - goal) * (1, 1, L)|^2.
+    """Levenberg-Marquardt (`Marquardt`) from one start on |(final pose - goal) * (1, 1, L)|^2.
 
-    One exact forward-mode Jacobian per trial (`value_and_jacobian`); a trial that does not
-    lower the cost is rejected and the damping raised, so each iteration costs the same
-    (good under `vmap`, where all starts run in lock-step).
+    One exact forward-mode Jacobian per trial (`value_and_jacobian`), so each iteration
+    costs the same (good under `vmap`, where all starts run in lock-step); a trial whose
+    slide does not stop cleanly is rejected.
     """
     weight = jnp.stack([1.0, 1.0, jnp.sqrt(body.inertia / body.mass)])
 
@@ -56,52 +59,30 @@ def _search(body, boundary, goal, start, y0, loop, alpha_max, p_scale, settings,
         traj = simulate(body, velocity, start, settings=settings, adjoint=diffrax.ForwardMode())
         return (traj.final_pose - goal) * weight, traj.status == SimulationStatus.STOPPED
 
-    def step(state):
-        k, y, r, jac, cost, lam, trial = state
-        r_t, ok, jac_t = value_and_jacobian(fn, trial, None)
-        cost_t = jnp.sum(r_t**2)
-        accept = ok & jnp.isfinite(cost_t) & jnp.all(jnp.isfinite(jac_t)) & (cost_t < cost)
-        y, r, jac, cost = (
-            jnp.where(accept, new, old) for new, old in ((trial, y), (r_t, r), (jac_t, jac), (cost_t, cost))
-        )
-        lam = jnp.where(accept, jnp.maximum(lam / 3.0, 1e-12), lam * 4.0)
-        a = jac.T @ jac
-        damp = jnp.diag(a) + 1e-9 * jnp.max(jnp.diag(a)) + 1e-300  # Marquardt scaling, floored
-        delta = jnp.linalg.solve(a + lam * jnp.diag(damp), -jac.T @ r)
-        delta = jnp.where(jnp.all(jnp.isfinite(delta)), delta, 0.0)
-        # A trust region in parameter space: a quarter of the loop, 2 in beta (tanh saturates),
-        # a factor e in magnitude; beyond these a linear model of the landing pose means nothing.
-        delta = delta * jnp.minimum(1.0, jnp.min(MAX_STEP / jnp.maximum(jnp.abs(delta), 1e-300)))
-        return k + 1, y, r, jac, cost, lam, y + delta
+    def step(carry):
+        k, state = carry
+        r, ok, jac = value_and_jacobian(fn, state.trial, None)
+        return k + 1, SEARCH.update(state, r, ok, jac)
 
-    def keep_going(state):
-        k, _, _, _, cost, lam, _ = state
-        return (k < iterations) & (cost > 1e-24) & (lam < 1e10)
+    def keep_going(carry):
+        k, state = carry
+        return (k < iterations) & ~SEARCH.stop(state)
 
-    n = y0.shape[0]
-    init = (
-        jnp.zeros((), iterations.dtype),
-        y0,
-        jnp.zeros(3),
-        jnp.zeros((3, n)),
-        jnp.inf,
-        jnp.asarray(1e-3),
-        y0,
-    )
-    k, y, r, _, cost, _, _ = jax.lax.while_loop(keep_going, step, init)
-    return y, r / weight, cost, k
+    init = (jnp.zeros((), iterations.dtype), SEARCH.init(y0, 3))
+    _, state = jax.lax.while_loop(keep_going, step, init)
+    return state.y, state.r / weight, state.cost
 
 
 @eqx.filter_jit
 def _nearest(body, boundary, goal, start, y0s, loops, alpha_max, p_scale, settings, iterations):
     """All starts at once; returns the best parameters, its loop, pose error and all costs."""
-    y, r, cost, k = jax.vmap(
+    y, r, cost = jax.vmap(
         lambda y0, loop: _search(
             body, boundary, goal, start, y0, loop, alpha_max, p_scale, settings, iterations
         )
     )(y0s, loops)
     best = jnp.argmin(jnp.where(jnp.isfinite(cost), cost, jnp.inf))
-    return y[best], loops[best], r[best], cost, k
+    return y[best], loops[best], r[best], cost
 
 
 _strike_map_jit = eqx.filter_jit(strike_map)
@@ -259,7 +240,7 @@ def _plan_nearest(body, boundary, goal, start, p, exact, mu_s, starts, iteration
     y0s = jnp.asarray(np.stack([s0, beta0, gamma0], axis=1))
     settings = plan_kwargs.get("settings", SolverSettings())
     alpha_max, p_scale = jnp.asarray(alpha_max), jnp.asarray(p_scale)
-    y, loop, r, costs, _ = _nearest(
+    y, loop, r, costs = _nearest(
         body,
         boundary,
         goal,
