@@ -26,12 +26,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from .._frames import to_start_frame, velocity_to_world
 from .._plan._config import PlanConfig
 from .._plan._guess import ROUNDS, closed_form, model_jacobian, rescale
 from .._plan._planner import FORMULATIONS, outcome
 from .._solver._base import ShootingState
 from .._solver._jacobians import value_and_jacobian
-from .._solver._residuals import to_start_frame, velocity_to_world
 
 TRACES = {"lanes": 0}  # traces of `cycle_lanes` (one per compilation), read by the tests
 
