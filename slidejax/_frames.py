@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _namespace(*arrays):
+def array_namespace(*arrays):
+    """numpy when every argument is a host value (no compilation), else jax.numpy."""
     host = (np.ndarray, np.generic, int, float)
     return np if all(isinstance(a, host) for a in arrays) else jnp
 
@@ -33,7 +34,7 @@ def rotate(vector, theta):
 
     **Arguments:** `vector` (..., 2); `theta` (...) broadcasting against `vector[..., 0]`.
     """
-    xp = _namespace(vector, theta)
+    xp = array_namespace(vector, theta)
     c, s = xp.cos(theta), xp.sin(theta)
     x, y = vector[..., 0], vector[..., 1]
     return xp.stack([c * x - s * y, s * x + c * y], axis=-1)
@@ -42,7 +43,7 @@ def rotate(vector, theta):
 def unrotate(vector, theta):
     """R(theta)^T v for vectors v (..., 2): a world vector in the frame turned by theta (a
     body's own frame when theta is its orientation)."""
-    xp = _namespace(vector, theta)
+    xp = array_namespace(vector, theta)
     c, s = xp.cos(theta), xp.sin(theta)
     x, y = vector[..., 0], vector[..., 1]
     return xp.stack([c * x + s * y, -s * x + c * y], axis=-1)
@@ -50,7 +51,7 @@ def unrotate(vector, theta):
 
 def to_start_frame(pose, start):
     """World poses (..., 3) seen from the start poses (..., 3): the start at the origin."""
-    xp = _namespace(pose, start)
+    xp = array_namespace(pose, start)
     with np.errstate(invalid="ignore"):  # quiet as jax: the batch engine never plans non-finite rows
         d = unrotate(pose[..., :2] - start[..., :2], start[..., 2])
         return xp.concatenate([d, pose[..., 2:3] - start[..., 2:3]], axis=-1)
@@ -59,7 +60,7 @@ def to_start_frame(pose, start):
 def to_world(pose, start):
     """Start-frame poses (..., 3), slides from the origin, moved onto the start poses: undoes
     `to_start_frame`."""
-    xp = _namespace(pose, start)
+    xp = array_namespace(pose, start)
     return xp.concatenate(
         [start[..., :2] + rotate(pose[..., :2], start[..., 2]), start[..., 2:3] + pose[..., 2:3]], axis=-1
     )
@@ -67,11 +68,11 @@ def to_world(pose, start):
 
 def velocity_to_start_frame(velocity, start):
     """World velocities (..., 3) in the frames of the start poses (..., 3); the spin is unchanged."""
-    xp = _namespace(velocity, start)
+    xp = array_namespace(velocity, start)
     return xp.concatenate([unrotate(velocity[..., :2], start[..., 2]), velocity[..., 2:3]], axis=-1)
 
 
 def velocity_to_world(velocity, start):
     """Start-frame velocities (..., 3) back in the world frame: undoes `velocity_to_start_frame`."""
-    xp = _namespace(velocity, start)
+    xp = array_namespace(velocity, start)
     return xp.concatenate([rotate(velocity[..., :2], start[..., 2]), velocity[..., 2:3]], axis=-1)

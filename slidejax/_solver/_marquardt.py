@@ -19,10 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-
-def _namespace(*arrays):
-    """numpy for the host loop's arrays (no compilation there), jax.numpy for the rest."""
-    return np if all(isinstance(a, (np.ndarray, np.generic)) for a in arrays) else jnp
+from .._frames import array_namespace
 
 
 def _solve(xp, a, b):
@@ -73,7 +70,7 @@ class Marquardt(eqx.Module):
 
     def init(self, y, m: int) -> MarquardtState:
         """Before any evaluation: the first trial is `y` itself (`m` residuals)."""
-        xp = _namespace(y)
+        xp = array_namespace(y)
         y = xp.asarray(y, dtype=float)
         n, no = y.shape[0], xp.asarray(False)
         inf, lam = xp.asarray(np.inf), xp.asarray(1e-3)
@@ -82,7 +79,7 @@ class Marquardt(eqx.Module):
     def update(self, state: MarquardtState, r, ok, jac) -> MarquardtState:
         """Take the evaluation (r, ok, J) of `state.trial`: keep it if it lowers the cost, and
         propose the next step."""
-        xp = _namespace(state.y, r, jac)
+        xp = array_namespace(state.y, r, jac)
         with np.errstate(all="ignore"):  # as quiet as jax about a failed evaluation
             return self._update(xp, state, r, xp.asarray(ok), jac)
 
