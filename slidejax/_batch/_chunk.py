@@ -60,7 +60,7 @@ def solve_chunk(setup: BatchSetup, mesh, task) -> dict:
         warm = (np.zeros((n, 3)), np.zeros((n, 3, 3)), False)
     else:
         warm = (warm[0], warm[1], True)
-    args = (jnp.asarray(goals), jnp.asarray(starts))
+    args: tuple[jax.Array, jax.Array] = (jnp.asarray(goals), jnp.asarray(starts))
     flag = (jnp.asarray(warm[2]),)
     vj = (jnp.asarray(warm[0]), jnp.asarray(warm[1]))
     if mesh is not None:

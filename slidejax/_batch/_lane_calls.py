@@ -165,8 +165,8 @@ def _certify_executable(body, config: PlanConfig, width: int):
             def one(g, v, jac, pose, v0, pose0, fix):
                 return _certify.step(b, g, v, jac, pose, (v0, pose0), fix, tol, settings)
 
-            one = jax.vmap(one)(g, v, jac, pose, v0, pose0, fix)
-            return {k: getattr(one, k) for k in CHECK_FIELDS}
+            checks = jax.vmap(one)(g, v, jac, pose, v0, pose0, fix)
+            return {k: getattr(checks, k) for k in CHECK_FIELDS}
 
         return fn
 

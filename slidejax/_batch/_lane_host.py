@@ -29,7 +29,8 @@ class _Pool:
         self.calls, self.width = calls, width
         self.take(first)
         self.row = np.full(width, -1, np.int64)  # the input row each lane holds (-1: free)
-        self.empty = None  # the packed lane of an empty slot, to vacate slots with
+        # the packed lane of an empty slot, to vacate slots with
+        self.empty: dict[str, np.ndarray] | None = None
 
     def take(self, pool: dict):
         self.arrays = {k: np.array(pool[k]) for k in POOL_KEYS}
@@ -43,8 +44,10 @@ class _Pool:
             other.arrays[k][dst] = a[src]
         other.row[dst] = self.row[src]
         self.row[src] = -1
+        empty = self.empty
+        assert empty is not None  # set by `run_lanes` with the second pool, the only moves
         for k, a in self.arrays.items():
-            a[src] = self.empty[k]
+            a[src] = empty[k]
 
     def swap(self, other: _Pool, mine, theirs):
         for k, a in self.arrays.items():
@@ -111,6 +114,7 @@ def run_lanes(body, config, rows, goals, starts, warm, width, on_done, stats, lo
     jac = _Pool(compiled, compiled.first, width)
     jac.row[:] = new_rows
     pools = [jac]
+    empty_new = no_refill = None  # the value pool's refill inputs (none), where there is one
     if two_kinds(config.method):
         half = max(1, width // 2)
         empty_new, no_refill, _ = inputs(half, np.zeros(0, np.int64))

@@ -79,7 +79,8 @@ def _compilation_cache() -> str:
 
     Each batch starts fresh workers; with a shared cache only the first compiles.
     """
-    configured = jax.config.jax_compilation_cache_dir
+    # a flag jax adds to its Config as a property at import, unknown to pyright
+    configured = jax.config.jax_compilation_cache_dir  # pyright: ignore[reportAttributeAccessIssue]
     if configured:
         return configured
     if not _CACHE:
@@ -131,7 +132,8 @@ def in_workers(setup: BatchSetup, tasks, workers):
     the caller's main module, so scripts need no `if __name__ == "__main__"` guard.
     """
     blob = check_picklable(setup)
-    results, ready = [None] * len(tasks), [threading.Event() for _ in tasks]
+    results: list[dict | None] = [None] * len(tasks)
+    ready = [threading.Event() for _ in tasks]
     errors, stop, lock, cursor = [], threading.Event(), threading.Lock(), [0]
 
     def claim():

@@ -14,6 +14,7 @@ from typing import Any
 
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
@@ -68,7 +69,7 @@ class Body(eqx.Module):
     @classmethod
     def polygon(
         cls,
-        vertices: Sequence[Sequence[float]],
+        vertices: Sequence[Sequence[float]] | np.ndarray,
         density: float | Callable = 200.0,
         mu: float = 0.5,
         g: float = 9.81,
@@ -299,7 +300,8 @@ class Body(eqx.Module):
         return jnp.sqrt(self.inertia / self.mass)
 
     @property
-    def area(self) -> Float[Array, ""]:
+    def area(self) -> Float[Array, ""] | int:
+        """The area of the outlines (0 for a `Body.points` body without one)."""
         return sum(
             0.5 * jnp.sum(o[:, 0] * jnp.roll(o[:, 1], -1) - jnp.roll(o[:, 0], -1) * o[:, 1])
             for o in self.outlines

@@ -8,6 +8,7 @@ so that the traced code in `_body.py` can stay differentiable in the vertex posi
 from __future__ import annotations
 
 import jax
+import jax.core
 import numpy as np
 
 

@@ -104,6 +104,7 @@ def merge(paths, out) -> int:
         if k in shards:
             raise ValueError(f"shard {k}/{p} given twice: {shards[k][0]} and {path}")
         shards[k] = (path, rows)
+    assert first is not None  # paths is not empty
     p, n, _ = first
     lost = [k for k in range(min(p, n)) if k not in shards]
     if lost:

@@ -204,7 +204,7 @@ class ResultWriter:
                 f"{self.parts} was made with other inputs (goals, body or options); "
                 "rerun with the same inputs, or delete that folder to start over"
             )
-        candidates = dict(listed)
+        candidates: dict[tuple[int, int], str | None] = dict(listed)
         for p in self.parts.glob("part_*_*.csv"):
             try:
                 start, stop = (int(s) for s in p.stem.split("_")[1:])

@@ -34,6 +34,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -59,7 +60,10 @@ def use_folder(folder=DEFAULT) -> None:
     """Keep compiled executables in `folder`: a path, None for this process's memory only,
     or `DEFAULT` (what `use_folder()` restores): the `aot` folder of the user's cache,
     looked up in the environment at each compilation (`_cache.folder`)."""
-    _FOLDER[0] = folder if folder is None or folder is DEFAULT else Path(folder)
+    if folder is None or folder is DEFAULT:
+        _FOLDER[0] = folder
+    else:  # a path (the sentinel's `object` default leaves pyright the type to be told)
+        _FOLDER[0] = Path(cast("str | os.PathLike[str]", folder))
 
 
 def folder() -> Path | None:
@@ -113,11 +117,12 @@ def _machine() -> str:
 def key(name: str, args, settings, options=None) -> str:
     """The file key of function `name` for example `args`, hashable `settings` and XLA
     compile `options` (a dict, None for none)."""
-    import jaxlib
+    import jaxlib.version
 
     leaves, tree = jax.tree.flatten(args)
     shapes = [(np.shape(x), str(np.asarray(x).dtype)) for x in leaves]
-    parts = (name, repr(settings), str(tree), shapes, jax.__version__, jaxlib.__version__, source_hash())
+    versions = (jax.__version__, jaxlib.version.__version__)
+    parts = (name, repr(settings), str(tree), shapes, *versions, source_hash())
     # equinox's error mode decides whether runtime checks raise or give NaN: part of the code
     parts += (repr(sorted((options or {}).items())), check_mode())
     h = hashlib.sha256(repr(parts).encode() + b"\0" + _machine().encode())
@@ -232,6 +237,7 @@ def _load_or_compile(name_key, make, args, out_keys, options):
     t_load = time.perf_counter()
     blob = _cache.read_trusted(path) if path is not None and _prepare_load() else None
     if blob is not None:
+        assert path is not None  # `blob` was read from it
         try:
             loaded = se.deserialize_and_load(blob, in_tree, out_tree)
         except Exception:  # a foreign file (another jaxlib) costs a compilation, never the run
@@ -245,7 +251,8 @@ def _load_or_compile(name_key, make, args, out_keys, options):
     lowered, executable = fresh()
     _MEMO[name_key] = executable
     # An executable that jax's persistent cache handed back does not serialise completely.
-    cache_on = bool(jax.config.jax_compilation_cache_dir)
+    # a flag jax adds to its Config as a property at import, unknown to pyright
+    cache_on = bool(jax.config.jax_compilation_cache_dir)  # pyright: ignore[reportAttributeAccessIssue]
     if path is not None and not cache_on and _serialisable(lowered) and _prepare_load():
         try:
             blob, _, _ = se.serialize(executable)

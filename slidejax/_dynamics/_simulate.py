@@ -140,7 +140,8 @@ class SolverSettings(eqx.Module):
         pid = diffrax.PIDController(rtol=self.rtol, atol=self.atol)
         if self.stop_approach is None:
             return pid
-        return StopApproach(
+        # pyright counts diffrax's AbstractVars rtol/atol/norm as init fields; equinox does not
+        return StopApproach(  # pyright: ignore[reportCallIssue]
             pid,
             _speed_of,
             self.stop_approach,
@@ -155,7 +156,7 @@ def integrate(
     state0: Float[Array, 6],
     t1,
     *,
-    time_scale=1.0,
+    time_scale: float | Array = 1.0,
     settings: SolverSettings = SolverSettings(),
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
     ts=None,
@@ -248,6 +249,7 @@ def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajector
     if tsa is not None:
         tsa = jnp.minimum(tsa, t1)
     sol = integrate(body, state0, t1, settings=settings, adjoint=adjoint, ts=tsa)
+    assert sol.ts is not None and sol.ys is not None  # SaveAt(t1=True)
     # diffrax writes the t1 (stop event) value right after the last saved `ts` entry and
     # leaves the later slots at inf: take the last finite one.
     k = -1 if tsa is None else jnp.sum(jnp.isfinite(sol.ts)) - 1

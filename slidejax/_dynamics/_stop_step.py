@@ -62,16 +62,18 @@ class StopApproach(diffrax.AbstractAdaptiveStepSizeController):
     time_scale: Callable | None = eqx.field(default=None, static=True)
     landing_control: bool = eqx.field(default=False, static=True)
 
+    # diffrax's AbstractVars, read through to the wrapped controller (as diffrax's own
+    # ClipStepSizeController does); equinox allows a property where pyright does not
     @property
-    def rtol(self):
+    def rtol(self):  # pyright: ignore[reportIncompatibleVariableOverride]
         return self.controller.rtol
 
     @property
-    def atol(self):
+    def atol(self):  # pyright: ignore[reportIncompatibleVariableOverride]
         return self.controller.atol
 
     @property
-    def norm(self):
+    def norm(self):  # pyright: ignore[reportIncompatibleMethodOverride]
         return self.controller.norm
 
     def __check_init__(self):
@@ -88,6 +90,7 @@ class StopApproach(diffrax.AbstractAdaptiveStepSizeController):
         return t1, (inner, lax.stop_gradient(self.speed(y0, args)), landing, jnp.asarray(_FAR, landing.dtype))
 
     def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        assert y_error is not None  # the adaptive solvers' error estimate, of the 6-state
         inner, s_ref, landing, left_before = controller_state
         s0, s1 = self.speed(y0, args), self.speed(y1_candidate, args)
         drop = s0 - s1

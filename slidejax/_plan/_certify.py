@@ -26,6 +26,7 @@ import dataclasses
 import diffrax
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -95,6 +96,7 @@ def step(body, goal_local, velocity, jac, pose, before, correct, tol, settings) 
     newton = jnp.linalg.solve(jac, pose - goal_local)
     v = jnp.where(correct & jnp.all(jnp.isfinite(newton)), velocity - newton, velocity)
     traj = simulate(body, v, settings=settings, adjoint=diffrax.ForwardMode())
+    assert traj.error is not None  # `simulate` always estimates it
     stopped = traj.status == SimulationStatus.STOPPED
     miss = jnp.max(bound(traj.final_pose, traj.error, goal_local) / jnp.stack([tol.position, tol.angle]))
     miss = jnp.where(stopped & jnp.isfinite(miss), miss, jnp.inf)

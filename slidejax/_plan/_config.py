@@ -6,9 +6,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import numpy as np
-import optimistix as optx
 
 from .._dynamics._simulate import SolverSettings
+from .._solver._base import AbstractShootingSolver
 from .._solver._residuals import Tolerance
 
 
@@ -22,7 +22,7 @@ class PlanConfig(eqx.Module):
     executables (`_aot`).
     """
 
-    method: optx.AbstractRootFinder
+    method: AbstractShootingSolver
     formulation: str
     tol: Tolerance
     max_iterations: int

@@ -22,7 +22,7 @@ that a caller driving the pieces itself (`plan_batch`'s lanes) iterates exactly 
 """
 
 import abc
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -33,6 +33,12 @@ from jaxtyping import Array, Bool, Float, Int
 from .._status import PlanStatus
 from ._formulation import Shot
 from ._jacobians import given_jacobian
+
+# equinox's documented spelling for pyright (microsoft/pyright#4965): ClassVar to the checker
+if TYPE_CHECKING:
+    from typing import ClassVar as AbstractClassVar
+else:
+    from equinox import AbstractClassVar
 
 
 class ShootingState(eqx.Module):
@@ -97,21 +103,21 @@ class AbstractShootingSolver(optx.AbstractRootFinder):
     min_step: float = 2.0**-10
     fd_step: float = 3e-5
 
-    keeps_rejected_jacobian: eqx.AbstractClassVar[bool]
+    keeps_rejected_jacobian: AbstractClassVar[bool]
     """A rejected trial's Jacobian is kept all the same: true of a secant update, which
     holds for any evaluated step (Broyden)."""
 
-    evaluates_start_in_first_step: eqx.AbstractClassVar[bool]
+    evaluates_start_in_first_step: AbstractClassVar[bool]
     """`init` evaluates nothing and the first `step` evaluates the start (a zero step,
     accepted unless it fails), so the evaluation is compiled once, not twice. The solver
     then needs one more `max_steps` than iterations (`max_steps_for`)."""
 
-    evaluation_gives_jacobian: eqx.AbstractClassVar[bool]
+    evaluation_gives_jacobian: AbstractClassVar[bool]
     """`evaluate` returns the Jacobian at its point (1 + n problems), not an update of the
     last one; a value-only evaluation (`evaluate_value`) is then the cheaper kind."""
 
     @abc.abstractmethod
-    def evaluate(self, fn, s, args):
+    def evaluate(self, fn, s, args) -> tuple[Array, Any, Array | None, int]:
         """(residual, aux, Jacobian or None, problems solved) at s: one trial's evaluation."""
 
     def start(self, fn, y, args, options, k: int) -> ShootingState:
@@ -152,7 +158,7 @@ class AbstractShootingSolver(optx.AbstractRootFinder):
         f, aux = fn(s, args)
         return f, aux, state.jac, 1
 
-    def update(self, state, step, f_new, jac_new):
+    def update(self, state, step, f_new, jac_new) -> Array:
         """The Jacobian after a trial: the evaluated one (Newton) or a secant update."""
         return jac_new
 
@@ -300,7 +306,8 @@ class AbstractShootingSolver(optx.AbstractRootFinder):
         code = state.code
         result = optx.RESULTS.where(
             code == PlanStatus.SINGULAR,
-            optx.RESULTS.singular,
+            # inherited from lineax.RESULTS: an optx.RESULTS item, which pyright's enum view misses
+            optx.RESULTS.singular,  # pyright: ignore[reportArgumentType]
             optx.RESULTS.where(
                 code == PlanStatus.NONFINITE, optx.RESULTS.nonfinite, optx.RESULTS.nonlinear_divergence
             ),

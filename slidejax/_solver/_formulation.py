@@ -2,11 +2,18 @@
 `Shot`, the simulation behind one of its evaluations."""
 
 import abc
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings
+
+# equinox's documented spelling for pyright (microsoft/pyright#4965): ClassVar to the checker
+if TYPE_CHECKING:
+    from typing import ClassVar as AbstractClassVar
+else:
+    from equinox import AbstractClassVar
 
 
 class Shot(eqx.Module):
@@ -28,7 +35,7 @@ class AbstractResidual(eqx.Module):
     (`AbstractResidual(settings)`)."""
 
     settings: eqx.AbstractVar[SolverSettings]
-    n_unknowns: eqx.AbstractClassVar[int]
+    n_unknowns: AbstractClassVar[int]
     """The length of s: the velocity (Xd0, Yd0, w0), then any other unknown (T_f)."""
 
     @abc.abstractmethod
