@@ -13,11 +13,13 @@ plots); on anything else, jax traced or not, it is `jax.numpy`'s.
 
 from __future__ import annotations
 
+from types import ModuleType
+
 import jax.numpy as jnp
 import numpy as np
 
 
-def array_namespace(*arrays):
+def array_namespace(*arrays) -> ModuleType:
     """numpy when every argument is a host value (no compilation), else jax.numpy."""
     host = (np.ndarray, np.generic, int, float)
     return np if all(isinstance(a, host) for a in arrays) else jnp

@@ -11,12 +11,15 @@ does not touch pyplot's global state.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ._frames import rotate
 
-GOAL_STYLE = dict(edgecolor="tab:red", linestyle="--", linewidth=1.5, alpha=1.0)
-START_STYLE = dict(facecolor="lightgray", edgecolor="gray")
+# `draw_body` keyword arguments (`Axes.fill` styles, `com`): values of any type
+GOAL_STYLE: dict[str, Any] = dict(edgecolor="tab:red", linestyle="--", linewidth=1.5, alpha=1.0)
+START_STYLE: dict[str, Any] = dict(facecolor="lightgray", edgecolor="gray")
 
 
 def _figure(width=6.4, height=4.8):
@@ -117,7 +120,7 @@ def draw_iterations(ax, body, trajs, count, goal=None, start=(0.0, 0.0, 0.0), le
         color = cmap(0.9 * i / max(count - 1, 1))
         _, states = _samples(trajs, i)
         ax.plot(states[:, 0], states[:, 1], "-", color=color, linewidth=1.0)
-        style = dict(facecolor=color, edgecolor=color, alpha=0.5, label=f"iteration {i}")
+        style: dict[str, Any] = dict(facecolor=color, edgecolor=color, alpha=0.5, label=f"iteration {i}")
         draw_body(ax, body, states[-1, :3], **style)
     if goal is not None:
         draw_goal(ax, body, goal)
@@ -169,7 +172,9 @@ def save_iterations(body, trajs, count, goal, path, title=None, landing=None, dp
     for a in (ax, zoom):
         draw_iterations(a, body, trajs, count, goal, legend=False)
         if landing is not None:
-            style = dict(fill=False, com=False, edgecolor="k", linestyle=":", linewidth=1.5, alpha=1.0)
+            style: dict[str, Any] = dict(
+                fill=False, com=False, edgecolor="k", linestyle=":", linewidth=1.5, alpha=1.0
+            )
             draw_body(a, body, landing, label="paper's answer lands", **style)
     r = 2.5 * float(body.radius)
     zoom.set_aspect("equal", adjustable="box")

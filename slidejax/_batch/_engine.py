@@ -290,8 +290,10 @@ def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, thread
         warm = order = None
         anchors = solved[run.out["converged"][solved]]
         if k > 0:
+            assert waves is not None  # a second wave only in the schedule of `waves`
             warm, cost = _warm_inputs(run, rows, anchors, goals_local, starts, waves.angle_length)
             if warm is not None and not lanes:
+                assert cost is not None  # given with the warm inputs
                 order = np.argsort(cost, kind="stable")  # similar rows share a chunk
         if lanes:  # similar lanes share a cycle, the longest first
             order = _cost.entry_order(goals_local[rows], _fit_cost(run, anchors, goals_local))

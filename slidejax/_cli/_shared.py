@@ -127,7 +127,9 @@ def plan_shared(prepared: Prepared, goal, start, guess, method, formulation, max
     first = zeros if auto else np.asarray(guess, dtype=float)
     pose = [np.asarray(x, dtype=float) for x in (goal, start)]
     out = run(prepared.leaves, *pose, first, np.array(auto))
-    return Plan(**{k: np.asarray(v) for k, v in out.items()})
+    # a Plan of numpy arrays by design (docstring), as `plan_batch` hands `on_chunk`; Plan's
+    # fields are annotated as `plan`'s jax arrays
+    return Plan(**{k: np.asarray(v) for k, v in out.items()})  # pyright: ignore[reportArgumentType]
 
 
 def simulate_shared(prepared: Prepared, velocity, start) -> EndResult:

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import diffrax
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx

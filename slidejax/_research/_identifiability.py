@@ -29,13 +29,14 @@ class Identifiability(eqx.Module):
     sigma^2 (J^T J)^+ with sigma^2 estimated from the residual; NaN where undetermined).
     """
 
+    # numpy arrays: `identifiability` computes on the host
     names: tuple[str, ...] = eqx.field(static=True)
-    singular_values: Float[Array, " p"]
+    singular_values: Float[Array | np.ndarray, " p"]
     rank: int = eqx.field(static=True)
     condition: float = eqx.field(static=True)
-    undetermined: Float[Array, "q p"]
-    determined: Bool[Array, " p"]
-    standard_error: Float[Array, " p"]
+    undetermined: Float[Array | np.ndarray, "q p"]
+    determined: Bool[Array | np.ndarray, " p"]
+    standard_error: Float[Array | np.ndarray, " p"]
 
     @property
     def identifiable(self) -> bool:

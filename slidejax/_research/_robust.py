@@ -15,6 +15,7 @@ translation exactly at goal * E[c] / E[c^2], c = mu_nominal / mu).
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import diffrax
 import equinox as eqx
@@ -27,6 +28,9 @@ from jaxtyping import Array, Float
 from .._dynamics._simulate import SolverSettings, simulate
 from .._plan._planner import Plan, _check_pose, plan
 from . import _least_squares as lsq
+
+if TYPE_CHECKING:
+    from .._body._body import Body
 
 
 class RobustPlan(eqx.Module):
@@ -54,7 +58,7 @@ class RobustPlan(eqx.Module):
 
 
 class _Objective(eqx.Module):
-    body: object
+    body: Body
     goal: Float[Array, 3]
     start: Float[Array, 3]
     mus: Float[Array, " p"]  # one entry per (mu sample, noise draw) pair

@@ -115,7 +115,11 @@ def predict(body, velocities, starts, times, as_given, settings: SolverSettings,
     def one(v, s, ts):
         s, v = com_frame(offset, s, v)
         traj = simulate(body, v, s, ts=ts, settings=settings, adjoint=adjoint)
-        poses = traj.final_pose[None] if ts is None else traj.states[:, :3]
+        if ts is None:
+            poses = traj.final_pose[None]
+        else:
+            assert traj.states is not None  # recorded at `ts`
+            poses = traj.states[:, :3]
         return jax.vmap(lambda p: reference_pose(offset, p))(poses), traj.status
 
     if times is None:

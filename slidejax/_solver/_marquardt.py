@@ -62,7 +62,7 @@ class Marquardt(eqx.Module):
     `max_damping`: stop when the damping exceeds it.
     """
 
-    max_step: float | Array = np.inf
+    max_step: float | Array | np.ndarray = np.inf
     xtol: float = 1e-10
     ftol: float = 1e-14
     min_cost: float = 0.0

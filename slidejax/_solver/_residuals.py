@@ -105,6 +105,7 @@ class BoundaryValueResidual(AbstractResidual):
         state0 = jnp.concatenate([jnp.zeros(3), s[:3]])
         settings = dataclasses.replace(self.settings, landing_errors=False)
         sol = integrate(body, state0, 1.0, time_scale=tf, settings=settings, adjoint=diffrax.ForwardMode())
+        assert sol.ts is not None and sol.ys is not None  # SaveAt(t1=True)
         end = sol.ys[-1]
         past_stop = tf * (1.0 - sol.ts[-1])  # T_f - t_s, or 0 when it has not stopped
         acc = accelerations(body, end)

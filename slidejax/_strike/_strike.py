@@ -119,9 +119,9 @@ def _strike_for_velocity(
     velocity,
     start,
     striker_friction,
-    contact_tol=1e-6,
-    angle_tol=1e-6,
-    still_speed=0.0,
+    contact_tol: float | Array = 1e-6,
+    angle_tol: float | Array = 1e-6,
+    still_speed: float | Array = 0.0,
 ) -> Strike:
     """Traceable core of `strike_for_velocity`."""
     velocity, start = jnp.asarray(velocity, dtype=float), jnp.asarray(start, dtype=float)
@@ -227,10 +227,8 @@ def strike_for_velocity(
     **Returns:** a `Strike` (its `reason` empty; `StrikeStatus.describe(strike.status)`
     reads the code). Compiled once per body shape; works under `jit` and `vmap`.
     """
-    numbers = (
-        jnp.asarray(x, dtype=float) for x in (velocity, start, striker_friction, contact_tol, angle_tol)
-    )
-    return _strike_jit(body, boundary, *numbers, jnp.asarray(still_speed, dtype=float))
+    numbers = (velocity, start, striker_friction, contact_tol, angle_tol, still_speed)
+    return _strike_jit(body, boundary, *(jnp.asarray(x, dtype=float) for x in numbers))
 
 
 def describe_strike(body, boundary: Boundary, strike: Strike, striker_friction: float) -> str:
@@ -247,7 +245,9 @@ def describe_strike(body, boundary: Boundary, strike: Strike, striker_friction: 
             "plan less spin or more speed, or use nearest=True"
         )
     if code == StrikeStatus.OUTSIDE_CONE:
-        kind, index = strike.feature_name
+        feature = strike.feature_name
+        assert feature is not None  # a crossing was found (else OUT_OF_REACH), outside the cone
+        kind, index = feature
         margin = np.degrees(float(strike.margin))
         # margin = atan(mu_s) + (geometric half-width) - |deviation|, so the cone it needs is
         deficit = np.arctan(striker_friction) - float(strike.margin)
@@ -258,7 +258,9 @@ def describe_strike(body, boundary: Boundary, strike: Strike, striker_friction: 
             "or use nearest=True for the closest reachable pose"
         )
     if code == StrikeStatus.FEASIBLE:
-        kind, index = strike.feature_name
+        feature = strike.feature_name
+        assert feature is not None  # a feasible strike has its contact (NO_MOTION is its own code)
+        kind, index = feature
         return (
             f"feasible: impulse {float(strike.magnitude):.4g} N s at {kind} {index}, "
             f"{np.degrees(float(strike.angle)):.3g} deg from the inward normal "

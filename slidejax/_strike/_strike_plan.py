@@ -130,7 +130,9 @@ def _starts(boundary: Boundary, count: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _seed(boundary: Boundary, strike: Strike, alpha_max: float):
     """Parameters (loop, s, beta) of an exact strike's contact, to start the search there."""
-    kind, index = strike.feature_name
+    feature = strike.feature_name
+    assert feature is not None  # seeded only from a strike with a contact (`plan_strike`)
+    kind, index = feature
     kind = EDGE if kind == "edge" else VERTEX
     feat = np.asarray(boundary.seg_feature)
     match = np.flatnonzero((feat[:, 0] == kind) & (feat[:, 1] == index))
