@@ -186,19 +186,17 @@ def _certify(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
 
         parts = [np.arange(s, min(s + width, todo.size)) for s in range(0, todo.size, width)]
         done = list(in_threads(one, parts, threads))
-        new = {k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
+        new = _certify_mod.Check(
+            **{k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
+        )
         if best is None:
-            best, before = new, (new["velocity"], new["pose"])
-        else:  # as `_certify.keep_best`
-            better = new["miss"] < best["miss"]
-            other = {k: np.where(_col(better, best[k]), best[k], new[k]) for k in ("velocity", "pose")}
-            best = {k: np.where(_col(better, new[k]), new[k], best[k]) for k in new}
-            best["jacobian"], before = new["jacobian"], (other["velocity"], other["pose"])
+            best, before = new, (new.velocity, new.pose)
+        else:
+            best, before = _certify_mod.keep_best(best, new)
         _record_checks(out, todo, best, starts, goals_local)
-        again = ~best["certified"] & best["stopped"]
-        best = {k: x[again] for k, x in best.items()}
-        before = (before[0][again], before[1][again])
-        todo, v, pose, jac = todo[again], best["velocity"], best["pose"], best["jacobian"]
+        again = ~best.certified & best.stopped
+        best, before = jax.tree_util.tree_map(lambda x: x[again], (best, before))
+        todo, v, pose, jac = todo[again], best.velocity, best.pose, best.jacobian
 
 
 def _jacobians(setup: BatchSetup, goals_local, velocities, width, threads):
@@ -213,11 +211,6 @@ def _jacobians(setup: BatchSetup, goals_local, velocities, width, threads):
     return np.concatenate([np.zeros((0, 3, 3)), *in_threads(one, parts, threads)])
 
 
-def _col(flags, like):
-    """`flags` (k,) shaped to broadcast against `like` (k, ...)."""
-    return flags.reshape((-1,) + (1,) * (like.ndim - 1))
-
-
 def _last_steps(steps):
     """The ODE steps of each row's last evaluation (its last entry >= 0; 0 if none)."""
     valid = steps >= 0
@@ -226,16 +219,14 @@ def _last_steps(steps):
 
 
 def _record_checks(out, rows, checks, starts, goals_local):
-    """Write certifying simulations into the rows' `Plan` fields (world frame)."""
-    out["velocity"][rows] = velocity_to_world(checks["velocity"], starts[rows])
-    out["final_pose"][rows] = to_world(checks["pose"], starts[rows])
-    miss, error = checks["pose"] - goals_local[rows], checks["error"]
-    dist = np.hypot(miss[:, 0], miss[:, 1]) + np.hypot(error[:, 0], error[:, 1])
-    out["residual"][rows] = np.maximum(dist, np.abs(miss[:, 2]) + error[:, 2])  # as `_certify.bound`
-    out["stop_time"][rows] = checks["stop_time"]
+    """Write certifying simulations (a `Check` of rows) into the rows' `Plan` fields (world frame)."""
+    out["velocity"][rows] = velocity_to_world(checks.velocity, starts[rows])
+    out["final_pose"][rows] = to_world(checks.pose, starts[rows])
+    out["residual"][rows] = np.max(checks.bound(goals_local[rows]), axis=-1)
+    out["stop_time"][rows] = checks.stop_time
     out["ode_solves"][rows] += 1  # each pass is one more simulation, kept or not
-    out["converged"][rows] = checks["certified"]
-    code = np.where(checks["certified"], PlanStatus.CONVERGED, PlanStatus.UNCERTIFIED)
+    out["converged"][rows] = checks.certified
+    code = np.where(checks.certified, PlanStatus.CONVERGED, PlanStatus.UNCERTIFIED)
     out["status"][rows] = code.astype(np.int32)
 
 

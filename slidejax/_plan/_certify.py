@@ -28,9 +28,11 @@ import equinox as eqx
 import jax
 import jax.core
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
+from .._frames import array_namespace
 from .._solver._jacobians import secant_update
 from .._status import SimulationStatus
 from ._guess import model_jacobian
@@ -57,19 +59,20 @@ class Check(eqx.Module):
     `error` (the integration error estimate of `pose`), `stopped`, `certified`, `shots`
     (simulations run), `steps` (ODE steps of the last), `jacobian` (of the pose in the
     velocity, as the last correction used it), `miss` (the larger of the two `bound`s, in
-    units of their tolerances: certified at <= 1).
+    units of their tolerances: certified at <= 1). The batch engine keeps checks of many rows
+    (numpy, a leading axis).
     """
 
-    velocity: Float[Array, 3]
-    pose: Float[Array, 3]
-    stop_time: Float[Array, ""]
-    error: Float[Array, 3]
-    stopped: Bool[Array, ""]
-    certified: Bool[Array, ""]
-    shots: Int[Array, ""]
-    steps: Int[Array, ""]
-    jacobian: Float[Array, "3 3"]
-    miss: Float[Array, ""]
+    velocity: Float[Array | np.ndarray, "*rows 3"]
+    pose: Float[Array | np.ndarray, "*rows 3"]
+    stop_time: Float[Array | np.ndarray, "*rows"]
+    error: Float[Array | np.ndarray, "*rows 3"]
+    stopped: Bool[Array | np.ndarray, "*rows"]
+    certified: Bool[Array | np.ndarray, "*rows"]
+    shots: Int[Array | np.ndarray, "*rows"]
+    steps: Int[Array | np.ndarray, "*rows"]
+    jacobian: Float[Array | np.ndarray, "*rows 3 3"]
+    miss: Float[Array | np.ndarray, "*rows"]
 
     def bound(self, goal_local):
         """(distance, angle) bounds on the true landing error: |pose - goal| + error, the
@@ -77,10 +80,15 @@ class Check(eqx.Module):
         return bound(self.pose, self.error, goal_local)
 
 
-def bound(pose, error, goal_local) -> Float[Array, 2]:
-    """See `Check.bound`."""
+def bound(pose, error, goal_local) -> Float[Array, "... 2"]:
+    """See `Check.bound`; on the last axis, so that the batch engine bounds its numpy rows too."""
+    xp = array_namespace(pose, error, goal_local)
     miss = pose - goal_local
-    return jnp.stack([jnp.linalg.norm(miss[:2]) + jnp.linalg.norm(error[:2]), jnp.abs(miss[2]) + error[2]])
+
+    def planar(d):
+        return xp.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+
+    return xp.stack([planar(miss) + planar(error), xp.abs(miss[..., 2]) + error[..., 2]], axis=-1)
 
 
 def step(body, goal_local, velocity, jac, pose, before, correct, tol, settings) -> Check:
@@ -126,11 +134,14 @@ def certify(body, goal_local, velocity, jac, tol, settings=None, corrections: in
 
 def keep_best(best: Check, new: Check):
     """(the better of two checks, with the new Jacobian and both shots counted; the other
-    one's (velocity, pose), the secant's far end for the next step)."""
+    one's (velocity, pose), the secant's far end for the next step). Row by row for checks
+    with a leading axis of rows (the batch engine's, numpy)."""
+    xp = array_namespace(best.miss, new.miss)
     better = new.miss < best.miss
-    chosen = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, best)
+
+    def pick(a, b):
+        return xp.where(xp.reshape(better, better.shape + (1,) * (a.ndim - better.ndim)), a, b)
+
+    chosen = jax.tree_util.tree_map(pick, new, best)
     chosen = eqx.tree_at(lambda c: (c.jacobian, c.shots), chosen, (new.jacobian, best.shots + new.shots))
-    other = jax.tree_util.tree_map(
-        lambda a, b: jnp.where(better, a, b), (best.velocity, best.pose), (new.velocity, new.pose)
-    )
-    return chosen, other
+    return chosen, (pick(best.velocity, new.velocity), pick(best.pose, new.pose))
