@@ -22,13 +22,17 @@ import threading
 import jax
 import numpy as np
 
+import slidejax._batch._entry_order as _cost
+import slidejax._batch._lane_calls as _lane_calls
+import slidejax._batch._lane_host as _lane_host
+import slidejax._batch._lanes as _lanes
+import slidejax._batch._warm as _warm
+
 from .._frames import to_start_frame, to_world, velocity_to_start_frame, velocity_to_world
 from .._plan import _certify as _certify_mod
 from .._plan._guess import ROUNDS
 from .._plan._schema import Plan, unsolved_fields
 from .._status import PlanStatus
-from . import _entry_order as _cost
-from . import _lane_calls, _lane_host, _lanes, _warm
 from ._chunk import BatchSetup, solve_chunk
 from ._parallel import in_threads, in_workers
 

@@ -18,11 +18,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import slidejax._batch._lanes as _lanes
+
 from .._compiled import _aot
 from .._plan import _certify
 from .._plan._config import PlanConfig
 from .._plan._schema import PLAN_FIELDS
-from . import _lanes
 
 _KINDS = (("f", jnp.float64), ("i", jnp.int64), ("b", jnp.bool_))
 PACKED = ("f", "i", "b")  # a pool's packed lanes

@@ -19,8 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+import slidejax._body._geometry as geo
+
 from .._friction import AbstractFriction, CentredRule, LimitSurface, PointSupports
-from . import _geometry as geo
 from ._geometry import check_positive, is_concrete
 from ._grid import grid
 from ._mass import MASS_RULE, moments, node_cloud

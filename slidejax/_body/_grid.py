@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _geometry as geo
+import slidejax._body._geometry as geo
 
 
 def grid_cells(outline_or_size, nx: int, ny: int) -> tuple[list[np.ndarray], np.ndarray]:

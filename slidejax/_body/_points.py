@@ -14,8 +14,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+import slidejax._body._geometry as geo
+
 from .._friction import PointSupports
-from . import _geometry as geo
 from ._geometry import check_positive
 
 

@@ -25,11 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import slidejax._cli._shared as _shared
+
 from .._dynamics._simulate import simulate, time_bound
 from .._frames import velocity_to_world
 from .._friction import CentredRule, GaussQuadrature
 from .._status import PlanStatus
-from . import _shared
 from ._io import load_body
 
 # (method, formulation); the last is the paper's own algorithm (Alg. 2 on eqs. 13-18).

@@ -39,7 +39,7 @@ def _check_finite(args, *names):
 
 
 def cmd_reproduce(args):
-    from . import _reproduce as rep
+    import slidejax._cli._reproduce as rep
 
     result = rep.run_examples(rep.QUICK_SOLVERS if args.quick else rep.SOLVERS)
     text = rep.markdown(result)
@@ -75,7 +75,8 @@ def _prepared(args):
 
 def _samples(args, velocity):
     """The body (unpadded, for drawing) and a sampled slide from `velocity`."""
-    from . import _reproduce as rep
+    import slidejax._cli._reproduce as rep
+
     from ._io import load_body
 
     body = load_body(args.body)

@@ -40,7 +40,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from . import _cache
+import slidejax._compiled._cache as _cache
 
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")

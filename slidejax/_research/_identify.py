@@ -33,8 +33,9 @@ import optax
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
+import slidejax._research._least_squares as lsq
+
 from .._dynamics._simulate import SolverSettings
-from . import _least_squares as lsq
 from ._identifiability import Identifiability, identifiability
 from ._trajectory_fit import Observations, observations, predict
 

@@ -25,9 +25,10 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float
 
+import slidejax._research._least_squares as lsq
+
 from .._dynamics._simulate import SolverSettings, simulate
 from .._plan._planner import Plan, _check_pose, plan
-from . import _least_squares as lsq
 
 if TYPE_CHECKING:
     from .._body._body import Body
