@@ -7,17 +7,40 @@ import tempfile
 # Equinox's runtime checks compile to host callbacks, which JAX never writes to its
 # persistent cache; every solve here runs with throw=False, so NaN mode changes no result.
 os.environ.setdefault("EQX_ON_ERROR", "nan")
-# The library keeps compiled executables in the user's cache by default: keep the tests' own.
-os.environ.setdefault("SLIDEJAX_CACHE_DIR", tempfile.mkdtemp(prefix="slidejax-tests-"))
+# The suite is dominated by XLA compiling diffrax loops. XLA's classic CPU emitters (the
+# library's own `_aot.CPU_OPTIONS`, used for most of its executables) compile them ~40 %
+# faster than the MLIR fusion emitters, for code about as fast (forward-mode Jacobians ~25 %
+# slower); the arithmetic is the same (no fast-math either way). Worker processes, CLI
+# subprocesses and the notebooks' kernels inherit the flag. (Optimisation level 0, tried
+# before, halved run speed and made the notebooks slower than it saved.)
+_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+# Many tests build the same compiled programs through different closures, the two xdist
+# workers build the same ones twice, and the notebooks' kernels build what the tests built:
+# JAX's persistent cache lets them share the work. It is one folder for all of them: the
+# environment carries it to child processes (notebook kernels, `plan_batch` workers; the CLI
+# subprocess tests take it out: they test the library's own executable cache), and with
+# XLA's GPU-only side caches off a program's key does not depend on the folder's path.
+_CACHE = os.environ.get("SLIDEJAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
+os.makedirs(_CACHE, mode=0o700, exist_ok=True)
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+os.environ["JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES"] = "none"
+# The library keeps compiled executables in the user's cache by default: keep the tests' own,
+# one folder for the session (the xdist workers inherit it from the controller). Its `jax`
+# subfolder, where `slidejax.cli.configure_cache` (notebook 01) points JAX's cache, is the
+# tests' cache.
+if "SLIDEJAX_CACHE_DIR" not in os.environ:
+    os.environ["SLIDEJAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="slidejax-tests-")
+    os.symlink(os.path.abspath(_CACHE), os.path.join(os.environ["SLIDEJAX_CACHE_DIR"], "jax"))
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-# Many tests build the same compiled programs through different closures (and the xdist
-# workers build the same ones twice): JAX's persistent cache lets them share the work.
-_CACHE = os.environ.get("SLIDEJAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -58,3 +81,60 @@ def pentagon():
 @pytest.fixture(scope="module")
 def uneven_rectangle():
     return sj.Body.regions(UNEVEN, MU, G)
+
+
+# ------------------------------------------------------------------ scheduling on two workers
+# `--dist loadgroup` (pyproject.toml): each group runs on one worker, its modules in the order
+# listed, so that what they compile in common is traced and compiled once (a module is a group
+# of its own unless listed), and a notebook runs after the tests whose compiled programs its
+# kernel finds in the shared JAX cache. Groups are handed out heaviest first (rough CPU
+# seconds on a fresh cache; only the order matters), so that the two workers finish together.
+GROUPS = {
+    # plan(): Newton at the defaults and Broyden at plan_batch's settings; the triangle's lanes
+    "plans": ["test_batch.py", "test_certify.py", "test_planner.py", "test_robust.py", "05_robust_planning.ipynb"],
+    # the command line's shape-bucketed planner and slides, as the paper's examples use them
+    "examples": ["test_cli.py", "test_reproduce.py", "01_reproduce_paper.ipynb"],
+    # identify's evaluations and the limit-surface fits of notebooks 04 and 06
+    "identify": [
+        "test_identify.py",
+        "test_limit_surface.py",
+        "04_system_identification.ipynb",
+        "06_limit_surfaces_and_identification.ipynb",
+    ],
+}
+COST = {
+    "plans": 290,
+    "examples": 180,
+    "identify": 150,
+    "test_dynamics.py": 58,
+    "test_solvers.py": 57,
+    "test_friction.py": 42,
+    "test_centred_planning.py": 42,
+    "03_batch_planning.ipynb": 37,
+    "test_strike.py": 32,
+    "test_centred_gradients.py": 31,
+    "test_centred_simulate.py": 30,
+    "test_residuals.py": 22,
+    "test_points.py": 22,
+    "test_centred.py": 14,
+    "test_limit_ratios.py": 13,
+    "test_sensitivity.py": 11,
+}
+_GROUP_OF = {module: (group, rank) for group, modules in GROUPS.items() for rank, module in enumerate(modules)}
+
+
+def pytest_collection_modifyitems(config, items):
+    def place(item):
+        module = item.path.name
+        group, rank = _GROUP_OF.get(module, (module, 0))
+        return group, rank
+
+    order = {item.nodeid: i for i, item in enumerate(items)}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(place(item)[0]))
+
+    def key(item):
+        group, rank = place(item)
+        return -COST.get(group, 0), group, rank, order[item.nodeid]
+
+    items.sort(key=key)

@@ -7,6 +7,7 @@ chunked path once for a batch of bodies and once in the worker processes.
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -246,15 +247,13 @@ def test_anchor_jacobians_are_exact(triangle, warm_batch):
     errors weighted for the landing, `_stop_step`), which match the exact solution's to
     about 3e-4 relative; they only seed Broyden, which corrects them as it goes."""
     out, waves = warm_batch
+    tight = sj.SolverSettings(rtol=1e-12, atol=1e-12)
+    poses = jax.jit(jax.vmap(lambda u: sj.simulate(triangle, u, settings=tight).final_pose))
+    h = 1e-5
     for i in waves[0]:
         v = np.asarray(out.velocity)[i]
-        pose = jax.jit(
-            lambda u: sj.simulate(triangle, u, settings=sj.SolverSettings(rtol=1e-12, atol=1e-12)).final_pose
-        )
-        h = 1e-5
-        fd = np.stack(
-            [(np.asarray(pose(v + h * e)) - np.asarray(pose(v - h * e))) / (2 * h) for e in np.eye(3)], 1
-        )
+        p = np.asarray(poses(jnp.asarray(np.concatenate([v + h * np.eye(3), v - h * np.eye(3)]))))
+        fd = ((p[:3] - p[3:]) / (2 * h)).T
         np.testing.assert_allclose(np.asarray(out.jacobian)[i], fd, rtol=1e-3, atol=2e-4)
 
 

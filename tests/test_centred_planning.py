@@ -1,16 +1,17 @@
-"""Plans with the default body (CentredRule), re-simulated at rtol 1e-11, land on their goals.
+"""Plans with the default body (CentredRule) land on their goals when re-simulated by an
+integrator independent of diffrax and of slidejax's friction code (`independent.py`: SciPy
+DOP853 at rtol 1e-11).
 
 With the paper's body-fixed cloud as the default, rotation-heavy plans landed up to 5.8e-3 from
 their goals in exact physics (issue 9); with exact friction in the planner they land within the
 planner's own tolerance (1e-6) plus the slide's integration error.
 """
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import MU, RHO, TRIANGLE, UNEVEN, G
+from independent import landing_offsets, reference_body
 
 import slidejax as sj
 
@@ -23,7 +24,6 @@ GOALS = np.array(
         [0.8, -0.2, 0.5],
     ]
 )
-TIGHT = sj.SolverSettings(rtol=1e-11, atol=1e-11, max_steps=8192)
 
 
 def make(kind):
@@ -36,20 +36,15 @@ def make(kind):
     )
 
 
-@eqx.filter_jit
-def plan_and_land(body, goals):
-    plans = jax.vmap(lambda g: sj.plan(body, g))(goals)
-    landed = jax.vmap(lambda v: sj.simulate(body, v, settings=TIGHT))(plans.velocity)
-    return plans.converged, plans.iterations, landed.final_pose, landed.status
-
-
 @pytest.mark.parametrize("kind", ["uneven", "smooth"])
 def test_default_plans_land_on_goal(kind):
-    """Newton plans (default settings) for piecewise-constant and smooth density, re-simulated at
-    rtol 1e-11, come to rest within 5e-6 (m and rad) of the goal, rotation-heavy goals included."""
+    """Newton plans (`plan`'s defaults) for piecewise-constant and smooth density, re-simulated
+    independently, come to rest within 5e-6 (m and rad) of the goal, rotation-heavy goals included."""
     body = make(kind)
     assert isinstance(body.friction, sj.CentredRule)
-    converged, iterations, pose, status = map(np.asarray, plan_and_land(body, jnp.asarray(GOALS)))
-    assert np.all(converged), iterations
-    assert np.all(status == sj.SimulationStatus.STOPPED)
-    assert np.abs(pose - GOALS).max() <= 5e-6, np.abs(pose - GOALS).max(axis=1)
+    plans = [sj.plan(body, goal) for goal in GOALS]
+    assert all(bool(p.converged) for p in plans), [int(p.iterations) for p in plans]
+    velocities = np.stack([np.asarray(p.velocity) for p in plans])
+    off, stopped = landing_offsets(reference_body(body), velocities, GOALS, None)
+    assert np.all(stopped)
+    assert np.abs(off).max() <= 5e-6, np.abs(off).max(axis=1)

@@ -199,6 +199,16 @@ def command():
     return [str(script)] if script.exists() else [sys.executable, "-m", "slidejax.cli"]
 
 
+def subprocess_env(cache):
+    """A user's environment with the cache folder `cache`: without the test session's JAX
+    cache (conftest.py), whose executables the library's own cache would not keep."""
+    session = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+    env = {k: v for k, v in os.environ.items() if k not in session}
+    env["SLIDEJAX_CACHE_DIR"] = str(cache)
+    env.pop("SLIDEJAX_NO_CACHE", None)
+    return env
+
+
 def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     """kill -9 a real `slidejax batch` after two saved chunks, then truncate one of them (a
     lost write); `--resume` keeps the good saved rows (a marker put into them survives),
@@ -209,8 +219,7 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     r, phi = rng.uniform(0.4, 2.0, n), rng.uniform(-np.pi, np.pi, n)
     goals = np.stack([r * np.cos(phi), r * np.sin(phi), rng.uniform(-1.5, 1.5, n)], axis=1)
     np.save(tmp_path / "goals.npy", goals)
-    env = dict(os.environ, SLIDEJAX_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("SLIDEJAX_NO_CACHE", None)
+    env = subprocess_env(tmp_path / "cache")
     base = command() + ["batch", "--body", str(TRIANGLE), "--goals", str(tmp_path / "goals.npy")]
     base += ["--chunk-size", str(chunk)]
 
@@ -289,8 +298,7 @@ def test_warm_plan_loads_the_compiled_planner(tmp_path):
     """A second `slidejax plan` in a new process loads the executable and prepared body the
     first one saved (the files stay as they were: a failed load would have dropped them)
     and prints the same plan, the paper's."""
-    env = dict(os.environ, SLIDEJAX_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("SLIDEJAX_NO_CACHE", None)
+    env = subprocess_env(tmp_path / "cache")
     env.pop("EQX_ON_ERROR", None)
     argv = command() + ["plan", "--body", "triangle", "--goal", "1.5", "2", "1"]
     first = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)

@@ -277,14 +277,20 @@ GRAD_POINTS = [
 
 
 @pytest.fixture(scope="module")
-def triangle_jacobians():
-    """On the paper's smoothed cloud (GaussQuadrature): exact area friction has a Jacobian
+def smoothed_triangle():
+    """The paper's smoothed cloud (GaussQuadrature): exact area friction has a Jacobian
     that is only continuous where the instantaneous centre crosses the boundary, and AD
     through the discrete solve at rtol 1e-9 is then off by ~4e-5 (diffrax's step control
     watches the state, not its tangents; see the centred rule's notes)."""
     from conftest import TRIANGLE
 
-    triangle = sj.Body.polygon(TRIANGLE, RHO, MU, G, friction=sj.GaussQuadrature())
+    return sj.Body.polygon(TRIANGLE, RHO, MU, G, friction=sj.GaussQuadrature())
+
+
+@pytest.fixture(scope="module")
+def triangle_jacobians(smoothed_triangle):
+    """(x, jacfwd, jacrev, central differences) at each of GRAD_POINTS."""
+    triangle = smoothed_triangle
     out = []
     for x in GRAD_POINTS:
         xj = jnp.asarray(x)
@@ -343,11 +349,13 @@ def test_start_at_or_below_the_stop_speed_stops_at_t0(triangle, v):
     np.testing.assert_array_equal(np.asarray(traj.final_pose), start)
 
 
-def test_zero_velocity_has_finite_derivatives(triangle):
-    """At rest the pose does not move to first order: both modes give 0, not NaN."""
-    fwd = jax.jacfwd(lambda v: sj.simulate(triangle, v, adjoint=diffrax.ForwardMode()).final_pose)(
-        jnp.zeros(3)
-    )
-    rev = jax.grad(lambda v: jnp.sum(sj.simulate(triangle, v).final_pose))(jnp.zeros(3))
-    np.testing.assert_array_equal(np.asarray(fwd), 0.0)
-    np.testing.assert_array_equal(np.asarray(rev), 0.0)
+def test_zero_velocity_has_finite_derivatives(smoothed_triangle):
+    """At rest the pose does not move to first order: both modes give 0, not NaN, for the
+    velocity and mu alike, and the stop time (t = 0 for any start below the stop speed) has
+    zero derivatives too. Through the module's compiled Jacobians (jacfwd with ForwardMode,
+    jacrev with RecursiveCheckpointAdjoint); the default rule's forward-mode Jacobian at rest
+    is checked in test_centred_gradients.py, its friction derivatives at zero velocity in
+    test_friction.py and test_centred_gradients.py."""
+    x = jnp.array([0.0, 0.0, 0.0, MU])
+    for jac in (jac_forward(smoothed_triangle, x), jac_reverse(smoothed_triangle, x)):
+        np.testing.assert_array_equal(np.asarray(jac), 0.0)

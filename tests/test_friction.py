@@ -14,6 +14,21 @@ import slidejax as sj
 GAUSS = [sj.CentredRule(), sj.GaussQuadrature(), sj.GaussQuadrature(smoothing=0.0), sj.EdgeIntegrals()]
 GAUSS_IDS = ["centred", "gauss", "gauss-unsmoothed", "edges"]
 
+# `sj.friction` compiled once per body (eagerly, every primitive compiles on its own for
+# each body's shapes, which cost this file most of its time); arrays in, so that the
+# velocity and angle are traced, not baked in.
+_friction = eqx.filter_jit(sj.friction)
+_friction_rows = eqx.filter_jit(jax.vmap(sj.friction, in_axes=(None, 0, None)))
+
+
+def friction_at(body, v, theta):
+    return _friction(body, jnp.asarray(v, dtype=float), jnp.asarray(theta, dtype=float))
+
+
+def friction_rows(body, vs, theta):
+    """friction_at(body, v, theta) for each row v of vs."""
+    return _friction_rows(body, jnp.asarray(vs, dtype=float), jnp.asarray(theta, dtype=float))
+
 
 def velocity_about(c, w):
     """Body-frame (theta = 0) velocity whose instantaneous centre of rotation is at c."""
@@ -41,7 +56,7 @@ def test_pure_translation(shape, friction):
     body = body_of(shape, friction)
     fs, ts = scales(body)
     for vx, vy, theta in [(1.0, 0.0, 0.0), (-0.3, 2.0, 0.7), (0.01, -0.02, -2.5)]:
-        f = np.asarray(sj.friction(body, jnp.array([vx, vy, 0.0]), theta))
+        f = np.asarray(friction_at(body, jnp.array([vx, vy, 0.0]), theta))
         v = np.array([vx, vy])
         np.testing.assert_allclose(f[:2], -fs * v / np.linalg.norm(v), rtol=1e-13, atol=1e-14 * fs)
         assert abs(f[2]) < 1e-13 * ts
@@ -84,7 +99,7 @@ def test_pure_spin_rectangle(friction, rectangle):
     exact = isinstance(friction, sj.EdgeIntegrals)
     rtol = 1e-12 if exact else 3e-3
     for w, theta in [(3.0, 0.0), (-0.5, 1.1), (40.0, -2.0)]:
-        f = np.asarray(sj.friction(body, jnp.array([0.0, 0.0, w]), theta))
+        f = np.asarray(friction_at(body, jnp.array([0.0, 0.0, w]), theta))
         np.testing.assert_allclose(f[2], -np.sign(w) * t_exact, rtol=rtol)
         assert np.linalg.norm(f[:2]) < (1e-13 if exact else 3e-3) * fs
 
@@ -94,7 +109,7 @@ def test_pure_spin_regular_polygon(n):
     """Spin of a regular n-gon about its centre with exact edge integrals: T = -mu g rho int |r| dA."""
     r = 0.1
     body = sj.Body.polygon(regular_polygon(n, r, (0.4, 0.2)), RHO, MU, G, friction=sj.EdgeIntegrals())
-    f = np.asarray(sj.friction(body, jnp.array([0.0, 0.0, -2.0]), 0.4))
+    f = np.asarray(friction_at(body, jnp.array([0.0, 0.0, -2.0]), 0.4))
     np.testing.assert_allclose(f[2], MU * G * RHO * _abs_r_regular_polygon(n, r), rtol=1e-12)
     if n == 64:  # nearly the disk: int |r| dA -> 2 pi R^3 / 3
         np.testing.assert_allclose(f[2], MU * G * RHO * 2 * np.pi * r**3 / 3, rtol=3e-3)
@@ -150,7 +165,7 @@ def test_edge_integrals_match_dblquad(c, w, theta):
     rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
     v = np.concatenate([rot @ np.asarray(vb[:2]), [w]])
     ref = _paper_friction_rectangle(*v, theta)
-    got = np.asarray(sj.friction(body, jnp.asarray(v), theta))
+    got = np.asarray(friction_at(body, jnp.asarray(v), theta))
     fs, ts = scales(body)
     np.testing.assert_allclose(got[:2], ref[:2], rtol=1e-7, atol=1e-9 * fs)
     np.testing.assert_allclose(got[2], ref[2], rtol=1e-7, atol=1e-9 * ts)
@@ -169,8 +184,8 @@ def _max_error(friction, centres):
     body = body_of("triangle", friction)
     fs, ts = scales(exact)
     vs = jnp.stack([velocity_about(c, w) for c in centres for w in (2.0, -5.0)])
-    f = np.asarray(jax.vmap(lambda v: sj.friction(body, v, 0.0))(vs))
-    r = np.asarray(jax.vmap(lambda v: sj.friction(exact, v, 0.0))(vs))
+    f = np.asarray(friction_rows(body, vs, 0.0))
+    r = np.asarray(friction_rows(exact, vs, 0.0))
     return max(
         np.max(np.linalg.norm(f[:, :2] - r[:, :2], axis=1)) / fs, np.max(np.abs(f[:, 2] - r[:, 2])) / ts
     )
@@ -215,8 +230,8 @@ def test_edge_integrals_continuous_at_switch(switch, direction):
     w = 1.5
     s = switch * float(body.radius) * w
     u = np.array([np.cos(direction), np.sin(direction)])
-    sides = [np.asarray(sj.friction(body, jnp.array([*(s * (1 + e) * u), w]), 0.0)) for e in (-1e-12, 1e-12)]
-    ref = np.asarray(sj.friction(fine, jnp.array([*(s * u), w]), 0.0))
+    sides = [np.asarray(friction_at(body, jnp.array([*(s * (1 + e) * u), w]), 0.0)) for e in (-1e-12, 1e-12)]
+    ref = np.asarray(friction_at(fine, jnp.array([*(s * u), w]), 0.0))
     norm = np.array([fs, fs, ts])
     for side in sides:
         assert np.max(np.abs(side - ref) / norm) < 1e-10
@@ -288,10 +303,10 @@ def test_rotation_invariance(friction):
     rng = np.random.default_rng(0)
     for _ in range(4):
         vb = np.array([*rng.normal(size=2), rng.normal() * 10])
-        fb = np.asarray(sj.friction(body, jnp.asarray(vb), 0.0))
+        fb = np.asarray(friction_at(body, jnp.asarray(vb), 0.0))
         for theta in (0.3, -2.0, 5.0):
             rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
-            fw = np.asarray(sj.friction(body, jnp.array([*(rot @ vb[:2]), vb[2]]), theta))
+            fw = np.asarray(friction_at(body, jnp.array([*(rot @ vb[:2]), vb[2]]), theta))
             np.testing.assert_allclose(fw[:2], rot @ fb[:2], rtol=1e-11, atol=1e-12 * fs)
             np.testing.assert_allclose(fw[2], fb[2], rtol=1e-11, atol=1e-12 * ts)
 

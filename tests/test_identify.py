@@ -154,7 +154,10 @@ def test_unidentifiable_requests_are_refused():
 
 # ---------------------------------------------------------------- grids and trajectories
 GRID_RHO = np.array([[120.0, 200.0, 160.0], [260.0, 180.0, 300.0], [140.0, 220.0, 240.0]])
-TIMES = np.arange(0.0, 0.4, 0.01)  # 100 Hz, past every stop (the last samples are the rest pose)
+# Five slides at 50 Hz, past every stop (the last samples are the rest pose): notebook 06's
+# trials, so that its kernel finds the compiled evaluation in the tests' cache.
+GRID_K = 5
+TIMES = np.arange(0.0, 0.4, 0.02)
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +168,9 @@ def grid_truth():
 @pytest.fixture(scope="module")
 def grid_trials(grid_truth):
     rng = np.random.default_rng(1)
-    velocities = np.c_[rng.uniform(0.5, 1.5, 6), rng.uniform(-0.5, 0.5, 6), rng.uniform(-12.0, 12.0, 6)]
+    velocities = np.c_[
+        rng.uniform(0.5, 1.5, GRID_K), rng.uniform(-0.5, 0.5, GRID_K), rng.uniform(-12.0, 12.0, GRID_K)
+    ]
     # Observations made with `simulate` directly, as-given frame converted here in numpy.
     com = np.asarray(grid_truth.com)
     trials = []
@@ -220,7 +225,7 @@ def test_pure_translations_determine_only_mu(grid_truth, grid_trials):
     # and the COM moves in a straight line: only mu is determined, no density ratio.
     velocities, trials = grid_trials
     velocities = velocities * [1.0, 1.0, 0.0]
-    observed = [(t, p) for t, p in zip(TIMES[None].repeat(6, 0), _translations(grid_truth, velocities))]
+    observed = [(t, p) for t, p in zip(TIMES[None].repeat(GRID_K, 0), _translations(grid_truth, velocities))]
     guess = grid_truth.replace(mu=0.45)
     fit = sj.identify(guess, velocities, observed, params=("mu", "region_density"), steps=0)
     report = fit.identifiability

@@ -213,10 +213,20 @@ def test_unknown_method_or_formulation_raises(triangle, kwargs, what):
         sj.plan(triangle, (1.0, 0.0, 0.0), **kwargs)
 
 
+# Each method at the settings another module plans the triangle with, so that the compiled
+# planners are shared: `plan`'s defaults for Newton (test_certify.py, test_robust.py) and
+# `plan_batch`'s ODE settings (its BATCH_SETTINGS) for Broyden from the model Jacobian, the
+# single plans of test_batch.py.
+GOAL_AT_START_SETTINGS = {
+    "newton": sj.SolverSettings(),
+    "broyden_model": sj.SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True),
+}
+
+
 @pytest.mark.parametrize("method", ["newton", "broyden_model"])
 def test_goal_at_the_start_plans_zero_velocity_in_zero_iterations(triangle, method):
     start = (0.3, -0.4, 1.1)
-    p = sj.plan(triangle, start, start, method)
+    p = sj.plan(triangle, start, start, method, settings=GOAL_AT_START_SETTINGS[method])
     assert int(p.status) == sj.PlanStatus.CONVERGED and int(p.iterations) == 0
     np.testing.assert_array_equal(np.asarray(p.velocity), 0.0)
     np.testing.assert_array_equal(np.asarray(p.final_pose), start)
