@@ -8,14 +8,15 @@ import tempfile
 # persistent cache; every solve here runs with throw=False, so NaN mode changes no result.
 os.environ.setdefault("EQX_ON_ERROR", "nan")
 # The suite is dominated by XLA compiling diffrax loops. XLA's classic CPU emitters (the
-# library's own `_aot.CPU_OPTIONS`, used for most of its executables) compile them ~40 %
+# library's own `_aot.CPU_OPTIONS`, used for most of its executables) compile them ~30 %
 # faster than the MLIR fusion emitters, for code about as fast (forward-mode Jacobians ~25 %
-# slower); the arithmetic is the same (no fast-math either way). Worker processes, CLI
-# subprocesses and the notebooks' kernels inherit the flag. (Optimisation level 0, tried
-# before, halved run speed and made the notebooks slower than it saved.)
-_FLAG = "--xla_cpu_use_fusion_emitters=false"
-if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+# slower); the arithmetic is the same (no fast-math either way). Two workers share two
+# cores, so Eigen's intra-op threads only contend (single-threaded Eigen: ~13 % less CPU).
+# Worker processes, CLI subprocesses and the notebooks' kernels inherit the flags.
+# (Optimisation level 0, tried before, halved run speed and made the notebooks slower.)
+for _flag in ("--xla_cpu_use_fusion_emitters=false", "--xla_cpu_multi_thread_eigen=false"):
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 # Many tests build the same compiled programs through different closures, the two xdist
 # workers build the same ones twice, and the notebooks' kernels build what the tests built:
 # JAX's persistent cache lets them share the work. It is one folder for all of them: the
@@ -103,22 +104,21 @@ GROUPS = {
     ],
 }
 COST = {
-    "plans": 290,
-    "examples": 180,
-    "identify": 150,
-    "test_dynamics.py": 58,
-    "test_solvers.py": 57,
-    "test_friction.py": 42,
-    "test_centred_planning.py": 42,
-    "03_batch_planning.ipynb": 37,
-    "test_strike.py": 32,
-    "test_centred_gradients.py": 31,
-    "test_centred_simulate.py": 30,
-    "test_residuals.py": 22,
-    "test_points.py": 22,
-    "test_centred.py": 14,
-    "test_limit_ratios.py": 13,
-    "test_sensitivity.py": 11,
+    "plans": 270,
+    "examples": 120,
+    "identify": 110,
+    "test_solvers.py": 55,
+    "test_dynamics.py": 45,
+    "test_centred_planning.py": 40,
+    "test_friction.py": 30,
+    "test_centred_gradients.py": 28,
+    "03_batch_planning.ipynb": 27,
+    "test_strike.py": 26,
+    "test_centred_simulate.py": 21,
+    "test_points.py": 14,
+    "test_residuals.py": 13,
+    "test_centred.py": 9,
+    "test_limit_ratios.py": 9,
 }
 _GROUP_OF = {module: (group, rank) for group, modules in GROUPS.items() for rank, module in enumerate(modules)}
 
