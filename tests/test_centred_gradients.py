@@ -100,12 +100,18 @@ def _jac_forward(body, v):
     return jax.jacfwd(lambda v: _pose(body, v, diffrax.ForwardMode()))(v)
 
 
+@eqx.filter_jit
+def _rest_pose_gradient(body, v):
+    """Reverse mode (`simulate`'s default adjoint and settings) of the summed rest pose."""
+    return jax.grad(lambda v: jnp.sum(sj.simulate(body, v).final_pose))(v)
+
+
 def test_simulate_jacobians_from_special_centres(tri):
     """d(final pose, stop time)/d(initial velocity) by jacfwd (ForwardMode) through `simulate`
     (reverse mode through `simulate` is tested in test_dynamics.py), launched with c on an edge,
     on a vertex, at the COM and at infinity, equal
     central differences (relative step 1e-4, 1e-5 of each row's largest entry), and is 0 at
-    rest (zero velocity). rtol 1e-12:
+    rest (zero velocity), as is reverse mode's gradient there. rtol 1e-12:
     the friction's Jacobian is only continuous in time where c crosses the boundary, and the
     step control watches the state, not its tangents (at rtol 1e-9 jacfwd is off by ~4e-5)."""
     for where in ("on-edge", "vertex", "com", "translation"):
@@ -120,8 +126,9 @@ def test_simulate_jacobians_from_special_centres(tri):
         assert np.all(np.isfinite(jf)), where
         assert np.all(np.abs(jf - fd) <= 1e-5 * scale), (where, jf, fd)
     # at rest (a start below the stop speed stops at t = 0 where it is) nothing moves to first
-    # order: every derivative is 0, not NaN (test_dynamics.py: reverse mode, smoothed cloud)
+    # order: every derivative is 0, not NaN, in forward and in reverse mode
     np.testing.assert_array_equal(np.asarray(_jac_forward(tri, jnp.zeros(3))), 0.0)
+    np.testing.assert_array_equal(np.asarray(_rest_pose_gradient(tri, jnp.zeros(3))), 0.0)
 
 
 def _param_pose(make, p, v):

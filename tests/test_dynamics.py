@@ -353,9 +353,8 @@ def test_zero_velocity_has_finite_derivatives(smoothed_triangle):
     """At rest the pose does not move to first order: both modes give 0, not NaN, for the
     velocity and mu alike, and the stop time (t = 0 for any start below the stop speed) has
     zero derivatives too. Through the module's compiled Jacobians (jacfwd with ForwardMode,
-    jacrev with RecursiveCheckpointAdjoint); the default rule's forward-mode Jacobian at rest
-    is checked in test_centred_gradients.py, its friction derivatives at zero velocity in
-    test_friction.py and test_centred_gradients.py."""
+    jacrev with RecursiveCheckpointAdjoint); the default rule's, in both modes, in
+    test_centred_gradients.py::test_simulate_jacobians_from_special_centres."""
     x = jnp.array([0.0, 0.0, 0.0, MU])
     for jac in (jac_forward(smoothed_triangle, x), jac_reverse(smoothed_triangle, x)):
         np.testing.assert_array_equal(np.asarray(jac), 0.0)
