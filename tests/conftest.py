@@ -92,7 +92,13 @@ def uneven_rectangle():
 # seconds on a fresh cache; only the order matters), so that the two workers finish together.
 GROUPS = {
     # plan(): Newton at the defaults and Broyden at plan_batch's settings; the triangle's lanes
-    "plans": ["test_batch.py", "test_certify.py", "test_planner.py", "test_robust.py", "05_robust_planning.ipynb"],
+    "plans": [
+        "test_batch.py",
+        "test_certify.py",
+        "test_planner.py",
+        "test_robust.py",
+        "05_robust_planning.ipynb",
+    ],
     # the command line's shape-bucketed planner and slides, as the paper's examples use them
     "examples": ["test_cli.py", "test_reproduce.py", "01_reproduce_paper.ipynb"],
     # identify's evaluations and the limit-surface fits of notebooks 04 and 06
@@ -120,7 +126,9 @@ COST = {
     "test_centred.py": 9,
     "test_limit_ratios.py": 9,
 }
-_GROUP_OF = {module: (group, rank) for group, modules in GROUPS.items() for rank, module in enumerate(modules)}
+_GROUP_OF = {
+    module: (group, rank) for group, modules in GROUPS.items() for rank, module in enumerate(modules)
+}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -38,7 +38,9 @@ def assert_lands(body, plan, goals, starts):
 def test_batch_rows_land_within_tolerance(name):
     body = make_body(name)
     goals, starts = goal_sample(1)
-    out = sj.plan_batch(body, goals, starts, chunk_size=2)  # test_batch's width: the triangle's lanes are shared
+    out = sj.plan_batch(
+        body, goals, starts, chunk_size=2
+    )  # test_batch's width: the triangle's lanes are shared
     assert_lands(body, out, goals, starts)
 
 

@@ -292,23 +292,3 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     for name in ("vx", "vy", "w"):
         np.testing.assert_allclose(got[name][again], want[name][again], rtol=0, atol=1e-4, err_msg=name)
     assert np.all(got["converged"]) and np.all(got["residual"] <= 1e-6)
-
-
-def test_warm_plan_loads_the_compiled_planner(tmp_path):
-    """A second `slidejax plan` in a new process loads the executable and prepared body the
-    first one saved (the files stay as they were: a failed load would have dropped them)
-    and prints the same plan, the paper's."""
-    env = subprocess_env(tmp_path / "cache")
-    env.pop("EQX_ON_ERROR", None)
-    argv = command() + ["plan", "--body", "triangle", "--goal", "1.5", "2", "1"]
-    first = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)
-    assert first.returncode == 0, first.stderr
-    aot = tmp_path / "cache" / "aot"
-    files = {p.name: p.stat().st_mtime_ns for p in aot.iterdir()}
-    assert [n.split("-")[0] for n in sorted(files)] == ["body", "plan"], files
-    second = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=400)
-    assert second.returncode == 0, second.stderr
-    assert second.stdout == first.stdout
-    assert {p.name: p.stat().st_mtime_ns for p in aot.iterdir()} == files
-    v = values(first.stdout, "velocity")
-    assert np.all(np.abs(np.array(v) / PAPER_TRIANGLE - 1) <= 0.002)

@@ -164,9 +164,12 @@ def simulate_shared(body, velocity, start=(0.0, 0.0, 0.0)):
 
 @eqx.filter_jit
 def _slides(body, velocities, start, n_times: int):
+    # One slide serves both the samples and the exact stop: diffrax interpolates the samples
+    # and does not step onto them, so the stop is the one without samples, to the bit (and
+    # the compiled function is half the size).
     def one(v):
         ts = jnp.linspace(0.0, 1.0, n_times) * time_bound(body, v)
-        return simulate(body, v, start), simulate(body, v, start, ts=ts)
+        return simulate(body, v, start, ts=ts)
 
     return jax.vmap(one)(velocities)
 
@@ -187,7 +190,8 @@ def slides(body, velocities, start=(0.0, 0.0, 0.0), n_times: int = N_TIMES):
         _slides(body, jnp.asarray(padded[i : i + SLIDE_ROWS]), start, n_times)
         for i in range(0, k, SLIDE_ROWS)
     ]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:k], *parts)
+    samples = jax.tree.map(lambda *xs: jnp.concatenate(xs)[:k], *parts)
+    return dataclasses.replace(samples, ts=None, states=None), samples
 
 
 def row_of(trajs, index):
