@@ -13,6 +13,7 @@ import sys
 import numpy as np
 
 from ._single import InputError
+from ._writer import result_rows
 
 
 def _progress_bar(args, total, initial):
@@ -29,13 +30,11 @@ CALL_GOALS = 1024  # goals per plan_batch call (each `on_chunk` range is saved a
 
 
 def cmd_batch(args):
-    import slidejax as sj
-
     from ._io import load_body, read_goals, resolve_body
     from ._shards import SHARD_COLUMNS, parse_shard, shard_rows
-    from ._writer import RESULT_COLUMNS, ResultWriter, fingerprint, read_results, result_rows
+    from ._writer import RESULT_COLUMNS, ResultWriter, fingerprint, read_results
 
-    for name in ("chunk_size", "workers", "threads"):
+    for name in ("chunk_size", "workers", "threads", "shard_size"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     shard = None if args.shard is None else parse_shard(args.shard)
@@ -53,34 +52,17 @@ def cmd_batch(args):
     if writer.resumed:
         print(f"resuming: {writer.n_done} of {len(goals)} goals already done", file=sys.stderr)
     tag = None if shard is None else f"{shard[0]}/{shard[1]}"
+
+    def prefix(lo, hi):  # a shard's row, shard and n_goals columns
+        return None if tag is None else [[str(r), tag, str(n_all)] for r in rows[lo:hi]]
+
     bar = _progress_bar(args, len(goals), writer.n_done)
+    failures = []
     try:
-        # One plan_batch call per range of CALL_GOALS goals: its warm-start waves stay inside
-        # the range, and a killed run loses at most the unsaved chunks of one range.
-        step = CALL_GOALS
-        calls = [(a, min(a + step, stop)) for lo, stop in writer.missing() for a in range(lo, stop, step)]
-        for a, b in calls:
-
-            def save(start, chunk, offset=a):
-                n = len(np.asarray(chunk.velocity))
-                lo = offset + start
-                prefix = None if tag is None else [[str(r), tag, str(n_all)] for r in rows[lo : lo + n]]
-                writer.write(lo, result_rows(goals[lo : lo + n], chunk, prefix))
-                if bar is not None:
-                    bar.update(n)
-
-            sj.plan_batch(
-                body,
-                goals[a:b],
-                None if starts is None else starts[a:b],
-                args.method,
-                args.formulation,
-                chunk_size=args.chunk_size,
-                workers=args.workers,
-                threads=args.threads,
-                max_iterations=args.max_iterations,
-                on_chunk=save,
-            )
+        if args.dask is not None:
+            failures = _plan_on_dask(args, body, goals, starts, writer, prefix, bar)
+        else:
+            _plan_here(args, body, goals, starts, writer, prefix, bar)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()
@@ -92,12 +74,82 @@ def cmd_batch(args):
         return 130
     if bar is not None:
         bar.close()
+    if failures:
+        for f in failures:
+            print(f"dask: {f}", file=sys.stderr)
+        print(
+            f"{len(failures)} shard(s) failed; the other {writer.n_done} of {len(goals)} goals are saved in "
+            f"{writer.parts}: run the same command with --resume to plan the failed rows again",
+            file=sys.stderr,
+        )
+        return 1
     out = writer.finish()
     names, counts = np.unique(read_results(out)["status"], return_counts=True)
     summary = ", ".join(f"{c} {n}" for n, c in zip(names, counts))
     what = "" if tag is None else f" (shard {tag} of {n_all} goals; slidejax merge assembles the shards)"
     print(f"wrote {len(goals)} plans to {out}{what} ({summary})")
     return 0
+
+
+def _plan_here(args, body, goals, starts, writer, prefix, bar):
+    """Plan the rows `writer` misses in this process, one `plan_batch` call per range."""
+    import slidejax as sj
+
+    # One plan_batch call per range of CALL_GOALS goals: its warm-start waves stay inside
+    # the range, and a killed run loses at most the unsaved chunks of one range.
+    step = CALL_GOALS
+    calls = [(a, min(a + step, stop)) for lo, stop in writer.missing() for a in range(lo, stop, step)]
+    for a, b in calls:
+
+        def save(start, chunk, offset=a):
+            n = len(np.asarray(chunk.velocity))
+            lo = offset + start
+            writer.write(lo, result_rows(goals[lo : lo + n], chunk, prefix(lo, lo + n)))
+            if bar is not None:
+                bar.update(n)
+
+        sj.plan_batch(
+            body,
+            goals[a:b],
+            None if starts is None else starts[a:b],
+            args.method,
+            args.formulation,
+            chunk_size=args.chunk_size,
+            workers=args.workers,
+            threads=args.threads,
+            max_iterations=args.max_iterations,
+            on_chunk=save,
+        )
+
+
+def _plan_on_dask(args, body, goals, starts, writer, prefix, bar):
+    """Plan the rows `writer` misses on the Dask cluster `--dask` names, a part per shard;
+    returns the shards that failed for good."""
+    import slidejax._dask._cluster as _cluster
+    import slidejax._dask._to_file as _to_file
+
+    if args.workers != 1:
+        raise InputError(
+            "--workers plans in processes of this machine; with --dask the cluster's workers plan"
+        )
+    options = dict(method=args.method, formulation=args.formulation, chunk_size=args.chunk_size)
+    options.update(threads=args.threads, max_iterations=args.max_iterations)
+    import slidejax._dask._api as _api
+
+    shard_size = _api.SHARD if args.shard_size is None else args.shard_size
+    with _cluster.connect(args.dask) as client:
+        on_rows = None if bar is None else bar.update
+        return _to_file.plan_into(
+            writer,
+            body,
+            goals,
+            starts,
+            options,
+            client=client,
+            shard_size=shard_size,
+            prefix=prefix,
+            on_rows=on_rows,
+        )
 
 
 def cmd_merge(args):

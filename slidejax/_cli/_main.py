@@ -5,6 +5,7 @@
     slidejax simulate --body body.toml --velocity 3 4 1.7 --animate slide.gif
     slidejax batch --body body.toml --goals goals.csv --out plans.csv --resume
     slidejax batch ... --shard 0/3 --out part0.csv; slidejax merge --out plans.csv part*.csv
+    slidejax batch ... --dask local        (or --dask tcp://HOST:8786, --dask scheduler.json)
     slidejax examples
 
 Malformed input (body file, goal file, arguments) ends with one line on stderr and exit
@@ -198,6 +199,15 @@ def _parser() -> argparse.ArgumentParser:
         metavar="K/P",
         help="plan only rows K, K+P, K+2P, ... of the goal file (K from 0; one task of a job array), "
         "into a shard CSV for slidejax merge",
+    )
+    p.add_argument(
+        "--dask",
+        metavar="WHERE",
+        help="plan on a Dask cluster (pip install 'slidejax[dask]'): 'local' (one worker process per "
+        "core), a scheduler address tcp://HOST:PORT, or a scheduler.json file",
+    )
+    p.add_argument(
+        "--shard-size", type=int, default=None, metavar="N", help="goals per Dask task (default 2500)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -1,0 +1,144 @@
+"""The file-to-file form: a Dask batch written through the CLI's verified, resumable part
+writer (`slidejax._cli._writer.ResultWriter`), one part file per shard.
+
+This is the form for N too large to hold: a shard's rows are written as soon as it
+finishes and then dropped, and at most a few shards are in flight (`_runner.run_shards`),
+so the client holds the goals and a few shards' results whatever N is, and each worker a
+shard. A resumed run plans only the rows that have no verified part yet.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+import slidejax._dask._api as _api
+import slidejax._dask._cluster as _cluster
+import slidejax._dask._runner as _runner
+import slidejax._dask._tasks as _tasks
+from slidejax._cli import _writer
+
+
+def plan_into(
+    writer,
+    body,
+    goals,
+    starts,
+    options: dict,
+    *,
+    client,
+    shard_size: int = _api.SHARD,
+    prefix: Callable | None = None,
+    on_rows: Callable | None = None,
+    task: Callable = _tasks.plan_shard,
+) -> list:
+    """Plan the rows `writer` misses on `client`'s cluster and save each shard as a part.
+
+    **Arguments:**
+    - `writer`: a `ResultWriter` over `goals` (its `missing()` ranges are planned).
+    - `body`, `goals`, `starts`, `options`: as for `slidejax.dask.plan_batch` (checked there).
+    - `prefix(start, stop)`: the cells in front of each row (a shard's `row,shard,n_goals`).
+    - `on_rows(n)`: called after each saved shard with its number of rows (a progress bar).
+    - `task`: what a worker runs per shard (`_tasks.plan_shard`; tests wrap it to fail).
+
+    **Returns:** the `ShardFailure`s of the shards that failed for good (their rows stay
+    missing from `writer`; the other shards are saved).
+    """
+    goals, starts, host, batched = _api.prepare(body, goals, starts)
+    shard_size, options = _api.check_shard_size(shard_size), _api.check_options(options)
+
+    def save(a, b, fields):
+        from slidejax._plan._schema import Plan
+
+        rows = _writer.result_rows(goals[a:b], Plan(**fields), None if prefix is None else prefix(a, b))
+        writer.write(a, rows)
+        if on_rows is not None:
+            on_rows(b - a)
+
+    ranges = _tasks.shard_ranges(writer.missing(), shard_size)
+    if not ranges:
+        return []
+    a = ranges[0][0]
+    w = slice(a, a + _api.warm_goals(ranges[0][1] - a, options).stop)
+    _runner.warm_workers(
+        client, _tasks.host_rows(host, w.start, w.stop) if batched else host, goals[w], starts[w], options
+    )
+    return _runner.run_shards(client, host, goals, starts, ranges, options, save, batched=batched, task=task)
+
+
+def plan_file(
+    body,
+    goals,
+    out,
+    starts=None,
+    *,
+    client=None,
+    shard_size: int = _api.SHARD,
+    resume: bool = False,
+    progress: bool = False,
+    **plan_batch_options,
+):
+    """Plan a goal file on a Dask cluster into a results CSV, resumably (as `slidejax batch`).
+
+    **Arguments:**
+    - `body`: a `Body`, or a body file / built-in name as `slidejax batch --body` takes.
+    - `goals`: a goal file (CSV with header X,Y,theta and optionally X0,Y0,theta0, or
+      .npy (N, 3)) or an (N, 3) array; `starts`: for an array of goals, as for `plan_batch`.
+    - `out`: the results CSV (the columns of `slidejax batch`), in input order. Parts
+      are kept in `<out>.parts/` until every row is done.
+    - `client`, `shard_size`, `plan_batch_options`: as for `slidejax.dask.plan_batch`.
+    - `resume`: continue an interrupted run with the same inputs (verified parts are kept).
+    - `progress`: a tqdm bar of the goals saved, across the cluster.
+
+    **Returns:** the path of the CSV. Raises `ShardsFailed` when shards keep failing: the
+    other shards' rows are saved, and the same call with `resume=True` plans only the rest.
+    """
+    from slidejax._body._body import Body
+    from slidejax._cli import _io
+
+    if isinstance(body, Body):
+        body_key = _writer.fingerprint(*_host_leaves(body))
+    else:
+        body_key = _io.resolve_body(body).read_bytes()
+        body = _io.load_body(body)
+    if isinstance(goals, (str, bytes)) or hasattr(goals, "__fspath__"):
+        if starts is not None:
+            raise ValueError("give starts in the goal file (columns X0,Y0,theta0), not beside a goal file")
+        goals, starts = _io.read_goals(goals)
+    goals, starts, _, _ = _api.prepare(body, goals, starts)
+    key = _writer.fingerprint(
+        goals, starts, body_key, sorted((k, repr(v)) for k, v in plan_batch_options.items())
+    )
+    writer = _writer.ResultWriter(out, goals, key, resume=resume)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(goals), initial=writer.n_done, unit="goal", desc="slidejax.dask")
+    try:
+        with _cluster.connect(client=client) as c:
+            failures = plan_into(
+                writer,
+                body,
+                goals,
+                starts,
+                plan_batch_options,
+                client=c,
+                shard_size=shard_size,
+                on_rows=None if bar is None else bar.update,
+            )
+    finally:
+        if bar is not None:
+            bar.close()
+    if failures:
+        hint = f"; the other rows are saved in {writer.parts}: call again with resume=True to plan the rest"
+        raise _runner.ShardsFailed(failures, partial=writer.parts, hint=hint)
+    return writer.finish()
+
+
+def _host_leaves(body) -> list:
+    import slidejax._compiled._aot as _aot
+
+    leaves, _, identity = _aot.split(body)
+    return [np.asarray(x) for x in leaves] + [identity]
