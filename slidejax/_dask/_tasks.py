@@ -77,10 +77,20 @@ def plan_shard(body, goals, starts, options: dict) -> dict:
     }
 
 
+_WARMED: set = set()  # (body identity, options) this worker process has planned already
+
+
 def warm(body, goals, starts, options: dict) -> float:
-    """Compile (or load) this worker's executables on a few goals; returns the seconds taken."""
+    """Compile (or load) this worker's executables on a few goals, once per process for a
+    body shape and options; returns the seconds taken (0 when warm already)."""
     import time
 
+    import slidejax._compiled._aot as _aot
+
+    key = (_aot.split(same_defaults(body))[2], repr(sorted(options.items())))
+    if key in _WARMED:
+        return 0.0
     t0 = time.perf_counter()
     plan_shard(body, goals, starts, options)
+    _WARMED.add(key)
     return time.perf_counter() - t0
