@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -45,17 +46,27 @@ def task_overhead(client, shard: int, n_tasks: int = 400) -> float:
     return (time.perf_counter() - t0) / n_tasks
 
 
-def busy_seconds(client, t0: float, t1: float) -> float:
-    """Worker seconds spent inside shard tasks between t0 and t1 (dask's task stream)."""
-    stream = client.get_task_stream(start=t0 - 1.0)
+def busy_seconds(client, t0: float) -> float:
+    """Worker seconds spent inside shard tasks that started after t0 (dask's task stream)."""
     total = 0.0
-    for task in stream:
-        if not str(task["key"]).startswith("slidejax-shard"):
-            continue
-        for part in task["startstops"]:
-            if part["action"] == "compute":
-                total += part["stop"] - part["start"]
+    for task in client.get_task_stream(start=t0):
+        if str(task["key"]).startswith("slidejax-shard"):
+            for part in task["startstops"]:
+                if part["action"] == "compute" and part["start"] >= t0:
+                    total += part["stop"] - part["start"]
     return total
+
+
+def cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(fn):
+    """(result, wall seconds, CPU seconds of this process)."""
+    c0, t0 = cpu_seconds(), time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0, cpu_seconds() - c0
 
 
 def main():
@@ -76,7 +87,7 @@ def main():
     shard_sizes = [int(s) for s in args.shards.split(",")]
     body = sj.load_body(Path(sj.__file__).parent / "examples" / "triangle.toml")
     goals, _ = make_goals("benchmark", args.goals, np.random.default_rng(2026))
-    load_before, up_before = os.getloadavg()[0], uptime()
+    load_before, up_before, at = os.getloadavg()[0], uptime(), commit()
 
     sj.plan_batch(body, goals[:2000])  # compile or load this process's executables
     cluster = _cluster.local_cluster(args.workers)
@@ -90,22 +101,28 @@ def main():
 
     rows = []
     for rep in range(args.repeats):
-        t0 = time.perf_counter()
-        ref = sj.plan_batch(body, goals)
-        base = time.perf_counter() - t0
-        rows.append(dict(setup="in-process default", shard=None, seconds=base, repeat=rep))
-        print(f"in-process: {base:.2f} s ({args.goals / base:.0f} plans/s)", flush=True)
         for s in shard_sizes:
-            t0 = time.perf_counter()
+            # the in-process baseline right before each dask run: the shared machine's load drifts
+            ref, base, base_cpu = timed(lambda: sj.plan_batch(body, goals))
+            rows.append(
+                dict(setup="in-process default", shard=None, seconds=base, cpu_s=base_cpu, repeat=rep)
+            )
+            print(
+                f"in-process: {base:.2f} s ({args.goals / base:.0f} plans/s, {base_cpu:.1f} CPU s)",
+                flush=True,
+            )
             wall0 = time.time()
-            p = sjd.plan_batch(body, goals, client=client, shard_size=s)
-            sec = time.perf_counter() - t0
-            busy = busy_seconds(client, wall0, time.time())
+            w0 = sum(client.run(cpu_seconds).values())
+            p, sec, own_cpu = timed(lambda: sjd.plan_batch(body, goals, client=client, shard_size=s))
+            worker_cpu = sum(client.run(cpu_seconds).values()) - w0
+            busy = busy_seconds(client, wall0)
             shards = -(-args.goals // s)
             same = np.array_equal(np.asarray(p.status), np.asarray(ref.status))
             land = float(np.abs(np.asarray(p.final_pose) - goals)[np.asarray(p.converged)].max())
             row = dict(setup="dask local", shard=s, seconds=sec, ratio=base / sec, busy_s=busy, shards=shards)
-            row.update(repeat=rep, same_status=bool(same), max_landing=land)
+            row.update(
+                repeat=rep, same_status=bool(same), max_landing=land, cpu_s=worker_cpu, client_cpu_s=own_cpu
+            )
             row["converged"] = float(np.mean(np.asarray(p.converged)))
             row["per_shard_s"] = busy / shards
             row["overhead_per_shard_s"] = (sec * workers - busy) / shards
@@ -113,13 +130,13 @@ def main():
             print(
                 f"dask, shards of {s}: {sec:.2f} s = {base / sec:.2f}x in-process; {busy / shards:.3f} s "
                 f"per shard on a worker, {(sec * workers - busy) / shards:.3f} s idle per shard; "
-                f"same statuses {same}",
+                f"{worker_cpu:.1f} worker CPU s, {own_cpu:.1f} client CPU s; same statuses {same}",
                 flush=True,
             )
     client.close()
     cluster.close()
     info = dict(
-        commit=commit(),
+        commit=at,
         uptime_before=up_before,
         uptime_after=uptime(),
         load_before=load_before,
@@ -148,22 +165,24 @@ def report(info) -> str:
         + ", ".join(f"{v * 1e3:.1f} ms ({k} goals)" for k, v in info["task_overhead_s"].items())
         + ".",
         "",
-        "| setup | shard | s | x in-process | s per shard (worker) | idle s per shard | same statuses | "
-        "converged | max landing error |",
-        "|---|---:|---:|---:|---:|---:|---|---:|---:|",
+        "| setup | shard | s | x in-process (run before) | CPU s | s per shard (worker) | idle s per shard | "
+        "same statuses | converged | max landing error |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|",
     ]
     for r in info["rows"]:
         if r["shard"] is None:
-            lines.append(f"| {r['setup']} | | {r['seconds']:.2f} | 1.00 | | | | | |")
+            lines.append(f"| {r['setup']} | | {r['seconds']:.2f} | 1.00 | {r['cpu_s']:.1f} | | | | | |")
             continue
         lines.append(
-            f"| {r['setup']} | {r['shard']} | {r['seconds']:.2f} | {r['ratio']:.2f} | "
+            f"| {r['setup']} | {r['shard']} | {r['seconds']:.2f} | {r['ratio']:.2f} | {r['cpu_s']:.1f} | "
             f"{r['per_shard_s']:.3f} | {r['overhead_per_shard_s']:.3f} | {r['same_status']} | "
             f"{100 * r['converged']:.2f} % | "
             f"{r['max_landing']:.1e} |"
         )
     lines += [
         "",
+        "*x in-process*: against the in-process run just before it. *CPU s*: of this process "
+        "(in-process) or of the workers (dask; the client and scheduler are in the JSON). "
         "*s per shard (worker)*: seconds a worker spent in one shard's task (dask's task stream). "
         "*idle s per shard*: (wall x workers - busy) / shards: scheduling, transfers, the warm-up "
         "check and the tail where one worker waits for the other's last shard.",
