@@ -81,15 +81,17 @@ def run_shards(
     *,
     batched: bool = False,
     window: int | None = None,
+    fields: tuple | None = None,
     task: Callable = _tasks.plan_shard,
 ) -> list[ShardFailure]:
     """Plan rows `ranges` (a list of [start, stop)) of `goals`/`starts` on `client`'s cluster.
 
     `on_result(start, stop, fields)` is called once per finished shard, in completion
-    order, with the `Plan`'s fields as numpy arrays. At most `window` shards (default: two
-    per worker thread, plus two) are in flight, so the caller's memory holds a few shards
-    whatever the number of goals. `batched`: `body` carries a leading axis N (one body per
-    goal) and travels sliced with each shard; otherwise it is sent to every worker once.
+    order, with the `Plan`'s fields as numpy arrays (only `fields`, names, when given). At
+    most `window` shards (default: two per worker thread, plus two) are in flight, so the
+    caller's memory holds a few shards whatever the number of goals. `batched`: `body`
+    carries a leading axis N (one body per goal) and travels sliced with each shard;
+    otherwise it is sent to every worker once.
     """
     import distributed
 
@@ -107,7 +109,8 @@ def run_shards(
         for a, b in pending:
             shard_body = _tasks.host_rows(body, a, b) if batched else shared
             key = f"{_tasks.shard_name(a, b)}-{run}"
-            f = client.submit(task, shard_body, goals[a:b], starts[a:b], options, key=key, retries=RETRIES)
+            args = (shard_body, goals[a:b], starts[a:b], options, fields)
+            f = client.submit(task, *args, key=key, retries=RETRIES)
             where[f.key] = (a, b)
             done.add(f)
             return

@@ -59,8 +59,10 @@ def same_defaults(obj, _seen=None):
     return obj
 
 
-def plan_shard(body, goals, starts, options: dict) -> dict:
-    """Plan one shard on this worker: the `Plan`'s fields as numpy arrays, in row order.
+def plan_shard(body, goals, starts, options: dict, fields=None) -> dict:
+    """Plan one shard on this worker: the `Plan`'s fields as numpy arrays, in row order;
+    only `fields` (names) when given, so that a file form moves its columns, not the
+    iterates and histories (about 20 times as many numbers).
 
     `options` are `slidejax.plan_batch`'s keyword arguments; `threads` defaults to 1: a
     worker runs one shard per thread of its own (`--nthreads`), so a shard needs no more.

@@ -10,14 +10,18 @@ shard. A resumed run plans only the rows that have no verified part yet.
 from __future__ import annotations
 
 from collections.abc import Callable
+from types import SimpleNamespace
 
 import numpy as np
 
+import slidejax._cli._writer as _writer
 import slidejax._dask._api as _api
 import slidejax._dask._cluster as _cluster
 import slidejax._dask._runner as _runner
 import slidejax._dask._tasks as _tasks
-from slidejax._cli import _writer
+
+# the Plan's fields that the results CSV holds (`_writer.result_rows`): all that travels back
+COLUMNS = ("velocity", "stop_time", "converged", "iterations", "ode_solves", "residual", "status")
 
 
 def plan_into(
@@ -49,9 +53,9 @@ def plan_into(
     shard_size, options = _api.check_shard_size(shard_size), _api.check_options(options)
 
     def save(a, b, fields):
-        from slidejax._plan._schema import Plan
-
-        rows = _writer.result_rows(goals[a:b], Plan(**fields), None if prefix is None else prefix(a, b))
+        rows = _writer.result_rows(
+            goals[a:b], SimpleNamespace(**fields), None if prefix is None else prefix(a, b)
+        )
         writer.write(a, rows)
         if on_rows is not None:
             on_rows(b - a)
@@ -64,7 +68,9 @@ def plan_into(
     _runner.warm_workers(
         client, _tasks.host_rows(host, w.start, w.stop) if batched else host, goals[w], starts[w], options
     )
-    return _runner.run_shards(client, host, goals, starts, ranges, options, save, batched=batched, task=task)
+    return _runner.run_shards(
+        client, host, goals, starts, ranges, options, save, batched=batched, fields=COLUMNS, task=task
+    )
 
 
 def plan_file(
