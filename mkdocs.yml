@@ -98,6 +98,7 @@ nav:
       - Friction models: friction.md
       - Planning: planning.md
       - Batches and performance: batches.md
+      - Dask clusters: dask.md
       - Command line and files: cli.md
       - Research tools: research.md
       - Strikes: strikes.md
@@ -111,6 +112,7 @@ nav:
   - Design notes: design-notes.md
   - Benchmark results:
       - results/batch_throughput.md
+      - results/dask_scaling.md
       - results/landing_check.md
       - results/cli_latency.md
       - results/friction_accuracy.md

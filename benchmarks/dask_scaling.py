@@ -118,7 +118,7 @@ def main():
             busy = busy_seconds(client, wall0)
             shards = -(-args.goals // s)
             same = np.array_equal(np.asarray(p.status), np.asarray(ref.status))
-            land = float(np.abs(np.asarray(p.final_pose) - goals)[np.asarray(p.converged)].max())
+            land = float(np.max(np.asarray(p.residual)[np.asarray(p.converged)]))  # certified bound
             row = dict(setup="dask local", shard=s, seconds=sec, ratio=base / sec, busy_s=busy, shards=shards)
             row.update(
                 repeat=rep, same_status=bool(same), max_landing=land, cpu_s=worker_cpu, client_cpu_s=own_cpu

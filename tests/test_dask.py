@@ -64,19 +64,20 @@ def reference(on_dask, triangle, goals):
     return sj.plan_batch(triangle, goals, **OPTIONS)
 
 
-def _same_rows(got, ref, goals, rows):
-    """Row by row: equal status, both landings within the tolerance, the same velocity."""
+def _same_rows(got, ref, rows):
+    """Row by row: equal status, both landings certified within the tolerance (`residual`,
+    the certifying re-simulation's bound on the landing error), the same velocity."""
     assert np.array_equal(np.asarray(got["status"]), np.asarray(ref.status)[rows])
     conv = np.asarray(ref.converged)[rows]
     assert conv.all()  # the triangle's goals all converge in-process
-    for final in (np.asarray(got["final_pose"]), np.asarray(ref.final_pose)[rows]):
-        assert np.abs(final - goals[rows]).max() < LANDING
+    for bound in (np.asarray(got["residual"]), np.asarray(ref.residual)[rows]):
+        assert np.all(bound <= LANDING)
     np.testing.assert_allclose(np.asarray(got["velocity"]), np.asarray(ref.velocity)[rows], rtol=0, atol=1e-5)
 
 
 def test_plan_batch_matches_in_process(on_dask, reference, goals):
-    fields = {k: getattr(on_dask, k) for k in ("status", "final_pose", "velocity")}
-    _same_rows(fields, reference, goals, np.arange(N))
+    fields = {k: getattr(on_dask, k) for k in ("status", "residual", "velocity")}
+    _same_rows(fields, reference, np.arange(N))
 
 
 def test_workers_limit_xla_threads(client):
@@ -125,9 +126,9 @@ def test_killed_worker_and_failing_shard(client, triangle, goals, reference, tmp
     table = read_results(writer.finish())
     assert np.array_equal(np.stack([table["X"], table["Y"], table["theta"]], 1), goals)
     status = np.array([sj.PlanStatus[s] for s in table["status"]])
-    got = dict(status=status, final_pose=np.asarray(reference.final_pose))
+    got = dict(status=status, residual=table["residual"])
     got["velocity"] = np.stack([table["vx"], table["vy"], table["w"]], 1)
-    _same_rows(got, reference, goals, np.arange(N))
+    _same_rows(got, reference, np.arange(N))
 
 
 def test_cli_batch_on_a_running_cluster(client, reference, goals, tmp_path, capsys):
@@ -148,12 +149,9 @@ def test_cli_batch_on_a_running_cluster(client, reference, goals, tmp_path, caps
     argv += ["--chunk-size", str(CHUNK), "--shard-size", str(SHARD), "--dask", client.scheduler.address]
     assert main(argv) == 0
     table = read_results(tmp_path / "p.csv")
-    got = dict(status=np.array([sj.PlanStatus[s] for s in table["status"]]))
-    got["final_pose"], got["velocity"] = (
-        np.asarray(reference.final_pose),
-        np.stack([table["vx"], table["vy"], table["w"]], 1),
-    )
-    _same_rows(got, reference, goals, np.arange(N))
+    got = dict(status=np.array([sj.PlanStatus[s] for s in table["status"]]), residual=table["residual"])
+    got["velocity"] = np.stack([table["vx"], table["vy"], table["w"]], 1)
+    _same_rows(got, reference, np.arange(N))
     assert "16 CONVERGED" in capsys.readouterr().out
 
 
