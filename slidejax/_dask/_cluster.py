@@ -65,14 +65,14 @@ def _cores() -> int:
 
 def local_cluster(workers: int | None = None):
     """An embedded `LocalCluster`: `workers` (default: one per core) spawned worker processes
-    of one thread each, no dashboard, each started with `worker_environment`."""
+    of one thread each, each started with `worker_environment`."""
     distributed = require()
     n = _cores() if workers is None else int(workers)
     return distributed.LocalCluster(
         n_workers=n,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,  # pyright: ignore[reportArgumentType]  (None: no dashboard, as documented)
+        dashboard_address=":0",  # any free port: the scheduler's HTTP server starts even with None
         env=worker_environment(1),
         silence_logs=logging.ERROR,
     )
