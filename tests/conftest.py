@@ -111,6 +111,9 @@ GROUPS = {
 }
 COST = {
     "plans": 270,
+    # a cluster of two worker processes (their CPU is not the module's), a killed worker's
+    # shards rerun: long in wall time, so early, while the other worker has work
+    "test_dask.py": 150,
     "examples": 120,
     "identify": 110,
     "test_solvers.py": 55,

@@ -1,6 +1,8 @@
 """Compiled executables kept on disk (slidejax._compiled._aot): keys and the in-process memo. The
-cross-process path (save, load in a new process, call) is tested through the CLI in
-tests/test_cli.py::test_warm_plan_loads_the_compiled_planner."""
+cross-process path (save, load in a new process, call) is tested through the CLI by
+.ci/smoke (a cold and a warm `slidejax plan`) and tests/test_cli.py (a killed batch resumed)."""
+
+import pickle
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,6 +25,8 @@ def test_key_covers_what_shapes_the_executable():
     assert base != _aot.key("plan", (la, np.zeros(4)), ("newton", ia))  # shapes
     assert base != _aot.key("plan", (la, np.zeros(3, np.float32)), ("newton", ia))  # dtypes
     assert ia != ib  # the friction rule's parameters are part of the identity
+    # an unpickled copy (a worker process's) has the identity of the original: equal, not the same objects
+    assert _aot.split(pickle.loads(pickle.dumps(a)))[2] == ia
     assert ia == ih and base == _aot.key("plan", (lh, np.zeros(3)), ("newton", ih))  # data is not
     assert not all(np.array_equal(x, y) for x, y in zip(la, lh))
 

@@ -25,6 +25,7 @@ a pickle) only when `_cache` trusts it and its folder, and written through `_cac
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import os
@@ -75,7 +76,7 @@ def folder() -> Path | None:
 
 
 def split(body):
-    """(array leaves as numpy, rebuild(leaves) -> body, identity of the static part).
+    """(array leaves as numpy, rebuild(leaves) -> body, identity of the body: `describe`).
 
     The static part (friction strategy, Python scalars) is baked into a compiled function,
     so its identity goes into the executable's key.
@@ -86,8 +87,29 @@ def split(body):
     def rebuild(new_leaves):
         return eqx.combine(jax.tree.unflatten(tree, new_leaves), static)
 
-    identity = (str(jax.tree.structure(body)), repr(jax.tree.leaves(static)))
-    return [np.asarray(x) for x in leaves], rebuild, identity
+    return [np.asarray(x) for x in leaves], rebuild, describe(body)
+
+
+def describe(x) -> str:
+    """A description of `x` (a body) that is the same for equal copies: its arrays by shape
+    and dtype, everything else by value.
+
+    equinox's repr leaves out a field only when it *is* the default object, so an unpickled
+    copy of `CentredRule()` (a Dask or process worker's) would print its fields and miss the
+    executables its host keeps. Here every field of a dataclass (equinox Module) is written
+    out, static fields included. Functions keep their repr, address included: two closures
+    of one name must never share an executable.
+    """
+    if isinstance(x, (jax.Array, np.ndarray)):
+        return f"array{np.shape(x)}:{x.dtype}"
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        fields = ", ".join(f"{f.name}={describe(getattr(x, f.name, None))}" for f in dataclasses.fields(x))
+        return f"{type(x).__module__}.{type(x).__qualname__}({fields})"
+    if isinstance(x, (tuple, list)):
+        return f"{type(x).__name__}({', '.join(describe(v) for v in x)})"
+    if isinstance(x, dict):
+        return f"dict({', '.join(f'{k!r}: {describe(v)}' for k, v in x.items())})"
+    return repr(x)
 
 
 @functools.cache

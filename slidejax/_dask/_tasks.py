@@ -9,8 +9,6 @@ Each worker process compiles once: `plan_batch` keeps its executables in the pro
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 # plan_batch's options that only make sense in the calling process
@@ -35,30 +33,6 @@ def host_rows(tree, start: int, stop: int):
     return jax.tree_util.tree_map(lambda x: x[start:stop] if eqx.is_array(x) else x, tree)
 
 
-def same_defaults(obj, _seen=None):
-    """`obj` (a body, after pickling) with each dataclass field that equals its default set
-    to the default object itself, in place, and returned.
-
-    The compiled executables are keyed by the repr of the body's static part, and equinox's
-    repr leaves out a field only when it *is* its default; pickling makes equal copies, so
-    a worker's `CentredRule()` would print as `CentredRule(switch=8.0, ...)` and miss the
-    executables that this host's other processes keep on disk.
-    """
-    seen = set() if _seen is None else _seen
-    if not dataclasses.is_dataclass(obj) or isinstance(obj, type) or id(obj) in seen:
-        return obj
-    seen.add(id(obj))
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name, None)
-        default = f.default
-        if default is not dataclasses.MISSING and value is not default and type(value) is type(default):
-            if isinstance(default, (bool, int, float, str, type(None))) and value == default:
-                object.__setattr__(obj, f.name, default)  # a frozen dataclass: set as its __init__ does
-                continue
-        same_defaults(value, seen)
-    return obj
-
-
 def plan_shard(body, goals, starts, options: dict, fields=None) -> dict:
     """Plan one shard on this worker: the `Plan`'s fields as numpy arrays, in row order;
     only `fields` (names) when given, so that a file form moves its columns, not the
@@ -73,7 +47,7 @@ def plan_shard(body, goals, starts, options: dict, fields=None) -> dict:
     options = dict(options)
     if options.get("threads") is None:
         options["threads"] = 1
-    plan = sj.plan_batch(same_defaults(body), goals, starts, **options)
+    plan = sj.plan_batch(body, goals, starts, **options)
     return {
         name: None if getattr(plan, name) is None else np.asarray(getattr(plan, name)) for name in PLAN_FIELDS
     }
@@ -89,7 +63,7 @@ def warm(body, goals, starts, options: dict) -> float:
 
     import slidejax._compiled._aot as _aot
 
-    key = (_aot.split(same_defaults(body))[2], repr(sorted(options.items())))
+    key = (_aot.split(body)[2], repr(sorted(options.items())))
     if key in _WARMED:
         return 0.0
     t0 = time.perf_counter()
