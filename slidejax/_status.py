@@ -34,6 +34,7 @@ class SimulationStatus(_Coded):
     MAX_STEPS = 1
     NONFINITE = 2
     NOT_STOPPED = 3
+    LIFTS = 4
 
     @classmethod
     def _messages(cls):
@@ -42,6 +43,8 @@ class SimulationStatus(_Coded):
             cls.MAX_STEPS: "the ODE solver reached max_steps before the body stopped; raise max_steps",
             cls.NONFINITE: "the state became NaN or inf; check the body parameters and velocity",
             cls.NOT_STOPPED: "the body had not stopped by the end time t_max; raise t_max",
+            cls.LIFTS: "the tilted contact pressure reached zero at an edge (com_height): the body would "
+            "tip or hop there, which the model leaves out; the slide ends where the edge lifts",
         }
 
 
@@ -59,7 +62,8 @@ class PlanStatus(_Coded):
         return {
             cls.CONVERGED: "converged: the plan lands on the goal within tolerance",
             cls.MAX_ITERATIONS: "not converged: hit max_iterations; raise it or give a better guess",
-            cls.SIMULATION_FAILED: "not converged: a simulation did not stop cleanly; raise max_steps",
+            cls.SIMULATION_FAILED: "not converged: a simulation did not stop cleanly; raise max_steps "
+            "(or, with com_height, an edge lifted: the body would tip; slow the slide or lower com_height)",
             cls.NONFINITE: "not converged: the iterate became NaN or inf; give a better guess",
             cls.SINGULAR: "not converged: the Jacobian is singular here; try another guess or method",
             cls.NOT_LANDED: "not converged: re-simulating the answer missed the goal; tighten tolerances",

@@ -22,6 +22,7 @@ from jaxtyping import Array, Float, Int
 import slidejax._body._geometry as geo
 
 from .._friction import AbstractFriction, CentredRule, LimitSurface, PointSupports
+from ._com_height import at_height as _at_height
 from ._geometry import check_positive, is_concrete
 from ._grid import grid
 from ._mass import MASS_RULE, moments, node_cloud
@@ -40,10 +41,12 @@ class Body(eqx.Module):
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
     and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
-    the region `outlines`, and the `friction` strategy. The node cloud is the one the
-    strategy asks for (`node_rule`; the centred rule's far-field cloud); with a density
-    function the mass properties come from a high-order rule of their own (`_mass.MASS_RULE`),
-    unless the strategy's `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
+    the region `outlines`, the `friction` strategy and `com_height` (m, the COM's height
+    above the table: friction then tilts the pressure, load transfer). The node cloud is the
+    one the strategy asks for (`node_rule`; the centred rule's far-field cloud); with a
+    density function the mass properties come from a high-order rule of their own
+    (`_mass.MASS_RULE`), unless the strategy's `mass_from_cloud` says to take them from its
+    cloud (`GaussQuadrature`).
     """
 
     mu: Float[Array, ""]
@@ -65,6 +68,8 @@ class Body(eqx.Module):
     density_params: Any
     density_fn: Callable | None = eqx.field(static=True)
     friction: AbstractFriction = eqx.field(static=True)
+    com_height: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
+    load_transfer: bool = eqx.field(default=False, static=True)  # False: the paper's planar model
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -76,6 +81,7 @@ class Body(eqx.Module):
         g: float = 9.81,
         friction: AbstractFriction | None = None,
         density_params: Any = None,
+        com_height: float = 0.0,
     ) -> Body:
         """A simple polygon, convex or not, vertices in either orientation.
 
@@ -88,10 +94,14 @@ class Body(eqx.Module):
         - `friction`: a friction strategy; default `CentredRule()` (exact for any density).
           `GaussQuadrature()` is the paper's body-fixed cloud (App. B), `EdgeIntegrals()`
           the closed form for constant density.
+        - `com_height`: the COM's height above the table (m); > 0 tilts the pressure with the
+          friction (load transfer, `_friction._load_transfer`); 0 is the paper's planar model.
         """
         if callable(density):
-            return cls._build([(vertices, 1.0)], mu, g, friction, density, density_params)
-        return cls._build([(vertices, density)], mu, g, friction, None, None)
+            body = cls._build([(vertices, 1.0)], mu, g, friction, density, density_params)
+        else:
+            body = cls._build([(vertices, density)], mu, g, friction, None, None)
+        return _at_height(body, com_height)
 
     @classmethod
     def regions(
@@ -100,6 +110,7 @@ class Body(eqx.Module):
         mu: float = 0.5,
         g: float = 9.81,
         friction: AbstractFriction | None = None,
+        com_height: float = 0.0,
     ) -> Body:
         """Piecewise-constant density over non-overlapping polygons `[(vertices, rho), ...]`.
 
@@ -109,40 +120,50 @@ class Body(eqx.Module):
         """
         if isinstance(regions, (str, bytes)) or len(regions) == 0:
             raise ValueError("regions must be a non-empty list of (vertices, density) pairs")
-        return cls._build(regions, mu, g, friction, None, None)
+        return _at_height(cls._build(regions, mu, g, friction, None, None), com_height)
 
     @classmethod
-    def grid(cls, outline_or_size, nx: int, ny: int, densities=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def grid(
+        cls, outline_or_size, nx: int, ny: int, densities=200.0, mu=0.5, g=9.81, friction=None, com_height=0.0
+    ) -> Body:
         """nx x ny cells of constant density over a `(w, h)` rectangle or a polygon outline, one
         region each (`_grid.grid`); `region_density` holds the cells' densities, row by row."""
-        return grid(cls, outline_or_size, nx, ny, densities, mu, g, friction)
+        return _at_height(grid(cls, outline_or_size, nx, ny, densities, mu, g, friction), com_height)
 
     # ------------------------------------------------------------------ standard shapes
-    # density, mu, g and friction are those of `Body.polygon`.
+    # density, mu, g, friction and com_height are those of `Body.polygon`.
     @classmethod
-    def rectangle(cls, w: float, h: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def rectangle(
+        cls, w: float, h: float, density=200.0, mu=0.5, g=9.81, friction=None, com_height=0.0
+    ) -> Body:
         """A w x h rectangle, as-given corners (0, 0), (w, 0), (w, h), (0, h) (the paper's)."""
         _check_size("rectangle width w", w)
         _check_size("rectangle height h", h)
-        return cls.polygon([(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction)
+        return cls.polygon(
+            [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)], density, mu, g, friction, None, com_height
+        )
 
     @classmethod
-    def regular_polygon(cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def regular_polygon(
+        cls, n: int, radius: float, density=200.0, mu=0.5, g=9.81, friction=None, com_height=0.0
+    ) -> Body:
         """A regular n-gon of circumradius `radius`, centred on the origin, a vertex at angle 0."""
-        return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction)
+        return cls.polygon(_ngon(n, radius, "regular_polygon"), density, mu, g, friction, None, com_height)
 
     @classmethod
-    def disk(cls, radius: float, sides: int = 64, density=200.0, mu=0.5, g=9.81, friction=None) -> Body:
+    def disk(
+        cls, radius: float, sides: int = 64, density=200.0, mu=0.5, g=9.81, friction=None, com_height=0.0
+    ) -> Body:
         """A disk as the inscribed regular polygon of `sides` sides, centred on the origin.
 
         Its area falls short of pi r^2 by the relative amount 1 - sin(2 pi/n) n/(2 pi), about
         (2 pi/n)^2/6 (1.6e-3 for 64 sides), and its inertia about the COM by about twice that.
         """
-        return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction)
+        return cls.polygon(_ngon(sides, radius, "disk", "sides"), density, mu, g, friction, None, com_height)
 
     @classmethod
     def annulus(
-        cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None
+        cls, r_in: float, r_out: float, sides=64, density=200.0, mu=0.5, g=9.81, friction=None, com_height=0.0
     ) -> Body:
         """A ring r_in < r < r_out centred on the origin: `sides` trapezoid regions between
         two inscribed regular polygons. Area and inertia fall short of the round ring's as
@@ -154,7 +175,7 @@ class Body(eqx.Module):
         inner = outer * (float(r_in) / float(r_out))
         nxt = np.roll(np.arange(len(outer)), -1)
         regions = [([inner[k], outer[k], outer[nxt[k]], inner[nxt[k]]], density) for k in range(len(outer))]
-        return cls.regions(regions, mu, g, friction)
+        return cls.regions(regions, mu, g, friction, com_height)
 
     @classmethod
     def points(
@@ -169,6 +190,7 @@ class Body(eqx.Module):
         com=None,
         outline=None,
         friction: PointSupports | None = None,
+        com_height: float = 0.0,
     ) -> Body:
         """A body resting on discrete supports (feet), friction acting only there.
 
@@ -182,12 +204,13 @@ class Body(eqx.Module):
           body's COM must be for it to rest on the supports; given with loads it must agree.
         - `outline`: the object's shape for striking and plotting (as-given frame), None:
           the supports' convex hull.
-        - `friction`: `PointSupports(smoothing)`, the regularised Coulomb law at the feet.
+        - `friction`: `PointSupports(smoothing)`, the regularised Coulomb law at the feet;
+          `com_height` (m), as `polygon`'s: the loads then tilt with the friction.
 
         Example, a tripod: `Body.points([(0, 0), (0.3, 0), (0.1, 0.2)], [0.3, 0.3, 0.4], 2.0, 0.02)`
         """
         fields = point_fields(points, loads, mass, inertia, mu, g, com, outline, friction)
-        return cls(
+        body = cls(
             **fields,
             node_smoothing2=jnp.zeros(len(fields["nodes"])),
             edges=jnp.zeros((0, 2, 2)),
@@ -198,6 +221,7 @@ class Body(eqx.Module):
             density_params=None,
             density_fn=None,
         )
+        return _at_height(body, com_height)
 
     @classmethod
     def _build(cls, regions, mu, g, friction, density_fn, density_params) -> Body:
@@ -258,11 +282,15 @@ class Body(eqx.Module):
         return body
 
     # ------------------------------------------------------------------ derived bodies
-    def replace(self, *, mu=None, g=None, region_density=None, density_params=None) -> Body:
-        """The same shape with new parameters, traceable (for gradients and fitting)."""
+    def replace(self, *, mu=None, g=None, region_density=None, density_params=None, com_height=None) -> Body:
+        """The same shape with new parameters, traceable (for gradients and fitting). A
+        `com_height`, 0 included, turns load transfer on (its derivative at 0 exists)."""
+        if com_height is not None:
+            body = self.replace(mu=mu, g=g, region_density=region_density, density_params=density_params)
+            return _at_height(body, com_height, always=True)
         if isinstance(self.friction, PointSupports):
             return self._replace_points(mu, g, region_density, density_params)
-        return _assemble(
+        rebuilt = _assemble(
             triangles=self.triangles,
             triangle_region=self.triangle_region,
             region_density=self.region_density if region_density is None else jnp.asarray(region_density),
@@ -273,6 +301,7 @@ class Body(eqx.Module):
             density_fn=self.density_fn,
             density_params=self.density_params if density_params is None else density_params,
         )
+        return dataclasses.replace(rebuilt, com_height=self.com_height, load_transfer=self.load_transfer)
 
     def with_friction(self, friction) -> Body:
         """This body (shape, density, mu, g, mass properties) with another friction strategy,
@@ -284,9 +313,10 @@ class Body(eqx.Module):
         ):
             raise ValueError("a Body.points body has no contact area: use PointSupports or a LimitSurface")
         # A limit surface reads only mu, g, mass and inertia: keep every precomputed array.
-        if isinstance(self.friction, PointSupports) or isinstance(friction, LimitSurface):
-            return dataclasses.replace(self, friction=friction)
-        return dataclasses.replace(self, friction=friction).replace()  # rebuild what it precomputes
+        body = dataclasses.replace(self, friction=friction)
+        if not (isinstance(self.friction, PointSupports) or isinstance(friction, LimitSurface)):
+            body = body.replace()  # rebuild what it precomputes
+        return _at_height(body, self.com_height, always=True) if self.load_transfer else body
 
     def _replace_points(self, mu, g, region_density, density_params) -> Body:
         if region_density is not None or density_params is not None:

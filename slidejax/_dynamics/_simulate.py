@@ -14,7 +14,9 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
+from .._frames import unrotate
 from .._friction import friction
+from .._friction._load_transfer import lift_margin, tilt
 from .._status import SimulationStatus
 from ._stop_step import StopApproach
 
@@ -38,6 +40,18 @@ def _stop_condition(t, y, args, **kwargs):
     cache sees the same function on every call."""
     body, _, stop_speed = args
     return speed(body, y) - stop_speed
+
+
+def _lift_condition(t, y, args, **kwargs):
+    """Positive while the tilted pressure is positive everywhere; its root is an edge lifting
+    (load transfer only): the model ends there, it does not extrapolate."""
+    return lift_margin_at(args[0], y)
+
+
+def lift_margin_at(body, state) -> Float[Array, ""]:
+    """The least pressure factor 1 + k . r over the support at `state` (`_load_transfer`)."""
+    k, _, _ = tilt(body, unrotate(state[3:5], state[2]), state[5])
+    return lift_margin(body, k)
 
 
 def _speed_of(y, args):
@@ -161,8 +175,10 @@ def integrate(
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
     ts=None,
 ) -> diffrax.Solution:
-    """Integrate from t = 0 to `t1` (in units of `time_scale`), ending at the stop event."""
-    event = diffrax.Event(_stop_condition, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
+    """Integrate from t = 0 to `t1` (in units of `time_scale`), ending at the stop event (or,
+    with load transfer, where an edge lifts)."""
+    cond = (_stop_condition, _lift_condition) if body.load_transfer else _stop_condition
+    event = diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-12))
     estimates = settings.stop_approach is not None  # `StopApproach` carries the landing error
     saveat = diffrax.SaveAt(t1=True, ts=ts, controller_state=estimates)
     return diffrax.diffeqsolve(
@@ -206,6 +222,8 @@ def status_of(sol: diffrax.Solution, final_state) -> Int[Array, ""]:
             ),
         ),
     )
+    if isinstance(sol.event_mask, tuple):  # (stopped, lifted): load transfer
+        code = jnp.where(sol.event_mask[1], SimulationStatus.LIFTS, code)
     finite = jnp.all(jnp.isfinite(final_state))
     return jnp.where(finite, code, SimulationStatus.NONFINITE).astype(jnp.int32)
 
@@ -258,7 +276,10 @@ def _simulate(body, velocity, start, tsa, t_max, settings, adjoint) -> Trajector
     at_rest = speed(body, state0) <= settings.stop_speed
     final = jnp.where(at_rest, state0, sol.ys[k])
     stop_time = jnp.where(at_rest, 0.0, sol.ts[k])
-    status = jnp.where(at_rest, SimulationStatus.STOPPED, status_of(sol, final)).astype(jnp.int32)
+    status = jnp.where(at_rest, SimulationStatus.STOPPED, status_of(sol, final))
+    if body.load_transfer:  # lifting from the start: no sign change for the event to find
+        status = jnp.where(lift_margin_at(body, state0) < 0, SimulationStatus.LIFTS, status)
+    status = status.astype(jnp.int32)
     states = None
     if tsa is not None:
         # diffrax fills the times after the event with inf: the body is at rest there.

@@ -6,10 +6,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._frames import rotate, unrotate
+from ._load_transfer import tilt
 
 
 def friction(body, velocity, theta) -> Float[Array, 3]:
     """World-frame friction force and torque about the COM: (F_X, F_Y, T), eqs. (1)-(3).
+
+    With a `com_height` the pressure tilts with the friction (`_load_transfer`).
 
     **Arguments:**
     - `body`: a `Body`.
@@ -17,6 +20,10 @@ def friction(body, velocity, theta) -> Float[Array, 3]:
     - `theta`: orientation of the body frame.
     """
     velocity = jnp.asarray(velocity)
-    fb, t = body.friction.body_frame(body, unrotate(velocity[:2], theta), velocity[2])
+    vb = unrotate(velocity[:2], theta)
+    if body.load_transfer:  # static: a body built without com_height runs the paper's model
+        _, fb, t = tilt(body, vb, velocity[2])
+    else:
+        fb, t = body.friction.body_frame(body, vb, velocity[2])
     f = rotate(fb, theta)
     return jnp.stack([f[0], f[1], t])
