@@ -101,6 +101,7 @@ nav:
       - Command line and files: cli.md
       - Research tools: research.md
       - Strikes: strikes.md
+      - Bodies with thickness: thick-bodies.md
   - Notebooks:
       - Reproducing the paper: notebooks/01_reproduce_paper.ipynb
       - Broyden vs exact Newton: notebooks/02_broyden_vs_exact.ipynb
@@ -108,6 +109,7 @@ nav:
       - System identification: notebooks/04_system_identification.ipynb
       - Robust planning: notebooks/05_robust_planning.ipynb
       - Limit surfaces and identification: notebooks/06_limit_surfaces_and_identification.ipynb
+      - Bodies with thickness: notebooks/08_thick_bodies.ipynb
   - Design notes: design-notes.md
   - Benchmark results:
       - results/batch_throughput.md
@@ -118,6 +120,7 @@ nav:
       - results/limit_surface_vs_exact.md
       - results/grid_identification.md
       - results/grid_identification_15_trials.md
+      - results/drake_crosscheck.md
   - API reference:
       - api/index.md
       - Bodies: api/bodies.md

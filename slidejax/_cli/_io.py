@@ -6,6 +6,7 @@ Body file (TOML), one of two shapes:
     density = 200.0                                       # kg/m^2 (default 200)
     mu = 0.5                                              # required
     g = 9.81                                              # m/s^2 (default 9.81)
+    com_height = 0.005                                    # m, COM above the table (default 0)
 
 or, for piecewise-constant density, `[[regions]]` tables each with `vertices` and
 `density` instead of the top-level pair. An optional `[friction]` table picks the model:
@@ -29,7 +30,7 @@ from .. import _friction
 from .._body._body import Body
 from ._writer import ResultWriter as ResultWriter  # noqa: F401  (public name, re-exported by the package)
 
-_TOP_KEYS = ("name", "vertices", "density", "regions", "mu", "g", "friction")
+_TOP_KEYS = ("name", "vertices", "density", "regions", "mu", "g", "friction", "com_height")
 _REGION_KEYS = ("vertices", "density")
 # model name -> (class name in slidejax._friction, allowed keys; None: the class's own arguments)
 _FRICTION_MODELS = {
@@ -109,11 +110,13 @@ def body_from_dict(data: dict) -> Body:
     mu = _number(data["mu"], "mu")
     g = _number(data.get("g", 9.81), "g")
     friction = _friction_model(data["friction"]) if "friction" in data else _default_friction()
+    height = _number(data.get("com_height", 0.0), "com_height")
     if ("vertices" in data) == ("regions" in data):
         raise ValueError("give either top-level 'vertices' (with 'density') or [[regions]] tables, not both")
     if "vertices" in data:
         density = _number(data.get("density", 200.0), "density")
-        return Body.polygon(_vertices(data["vertices"], "vertices"), density, mu, g, friction)
+        verts = _vertices(data["vertices"], "vertices")
+        return Body.polygon(verts, density, mu, g, friction, com_height=height)
     if "density" in data:
         raise ValueError("top-level 'density' goes with top-level 'vertices'; give each region its own")
     regions = data["regions"]
@@ -127,7 +130,7 @@ def body_from_dict(data: dict) -> Body:
                 raise ValueError(f"regions[{k}] is missing {key!r}")
         verts = _vertices(region["vertices"], f"regions[{k}].vertices")
         pieces.append((verts, _number(region["density"], f"regions[{k}].density")))
-    return Body.regions(pieces, mu, g, friction)
+    return Body.regions(pieces, mu, g, friction, height)
 
 
 def example_path(name: str) -> Path:

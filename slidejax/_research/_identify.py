@@ -13,7 +13,8 @@ rescaled so that the total mass equals the starting body's (weigh the object to 
 A density function's parameters must likewise describe its shape only.
 
 Parameters are kept positive by fitting logarithms: theta = (log mu, log(rho_k / rho_0) for
-k >= 1, density_params as given). The problem has few parameters and many residuals, so
+k >= 1, density_params as given, and with "com_height" the COM's height over the radius of
+gyration, h / L, which may be 0). The problem has few parameters and many residuals, so
 one forward-mode Jacobian (`jax.jacfwd` with `diffrax.ForwardMode`, cost ~ one solve per
 parameter) gives the loss gradient J^T r for the optax steps and the Gauss-Newton matrix
 J^T J for the Levenberg-Marquardt refinement. Both phases reuse one compiled evaluation.
@@ -35,11 +36,12 @@ from jaxtyping import Array, Float, Int
 
 import slidejax._research._least_squares as lsq
 
+from .._body._com_height import at_height
 from .._dynamics._simulate import SolverSettings
 from ._identifiability import Identifiability, identifiability
 from ._trajectory_fit import Observations, observations, predict
 
-PARAMS = ("mu", "region_density", "density_params")
+PARAMS = ("mu", "region_density", "density_params", "com_height")
 FRAMES = ("com", "as_given")
 
 
@@ -72,17 +74,18 @@ class _Layout(eqx.Module):
     n_regions: int
     dp_treedef: Any
     dp_shapes: tuple
+    height: int = 0  # 1: theta ends with com_height / L (L the radius of gyration)
 
     @property
     def size(self) -> int:
-        return self.n_regions + sum(int(np.prod(s)) for s in self.dp_shapes)
+        return self.n_regions + sum(int(np.prod(s)) for s in self.dp_shapes) + self.height
 
 
-def _layout(body) -> _Layout:
+def _layout(body, fit_height: bool = False) -> _Layout:
     # Densities are fitted only as ratios to region 0, so one region (or none, Body.points) adds nothing.
     n_regions = 1 if body.density_fn is not None else max(1, int(body.region_density.shape[0]))
     leaves, treedef = jax.tree_util.tree_flatten(body.density_params)
-    return _Layout(n_regions, treedef, tuple(np.shape(x) for x in leaves))
+    return _Layout(n_regions, treedef, tuple(np.shape(x) for x in leaves), int(fit_height))
 
 
 def _theta0(body, layout: _Layout) -> np.ndarray:
@@ -91,6 +94,7 @@ def _theta0(body, layout: _Layout) -> np.ndarray:
     parts += [
         np.ravel(np.asarray(x, dtype=np.float64)) for x in jax.tree_util.tree_leaves(body.density_params)
     ]
+    parts += [[float(body.com_height / body.radius_of_gyration)]] * layout.height
     return np.concatenate(parts)
 
 
@@ -106,6 +110,8 @@ def _body_of(theta, body, layout: _Layout):
             leaves.append(theta[i : i + n].reshape(s))
             i += n
         kw["density_params"] = jax.tree_util.tree_unflatten(layout.dp_treedef, leaves)
+    if layout.height:
+        kw["com_height"] = theta[-1] * body.radius_of_gyration
     return body.replace(**kw)
 
 
@@ -143,6 +149,8 @@ def _check_params(params, body) -> tuple[str, ...]:
         )
     if "density_params" in names and (body.density_fn is None or body.density_params is None):
         raise ValueError("'density_params' needs Body.polygon(verts, density=fn(x, y, p), density_params=p0)")
+    if "com_height" in names:
+        at_height(body, 0.0, always=True)  # the friction strategy must integrate a tilted pressure
     return names
 
 
@@ -175,9 +183,10 @@ def identify(
       poses (n_k, 3)) of poses observed along each slide (s since the start; poses after
       the stop are the rest pose). `final_poses=`: the rest poses, by their old name.
     - `params`: names to fit, from `"mu"`, `"region_density"` (a `Body.regions` or
-      `Body.grid` body; ratios only, first region held, result scaled to `mass`) and
+      `Body.grid` body; ratios only, first region held, result scaled to `mass`),
       `"density_params"` (of `Body.polygon(verts, density=fn(x, y, p), density_params=p0)`,
-      fitted as given, unconstrained).
+      fitted as given, unconstrained) and `"com_height"` (the COM's height, load transfer;
+      from the body's own, 0 included).
     - `optimizer`: any `optax.GradientTransformation` on theta = (log mu, log density
       ratios, density_params); default Adam, cosine-decayed from `learning_rate`.
     - `steps`: optax steps (0 to go straight to the refinement).
@@ -225,11 +234,12 @@ def identify(
     if mass is not None and not (np.isfinite(mass) and mass > 0):
         raise ValueError(f"mass must be finite and > 0 (kg), got {mass!r}")
 
-    layout = _layout(body)
+    layout = _layout(body, "com_height" in names)
     free = np.zeros(layout.size, dtype=bool)
     free[0] = "mu" in names
     free[1 : layout.n_regions] = "region_density" in names
-    free[layout.n_regions :] = "density_params" in names
+    free[layout.n_regions : layout.size - layout.height] = "density_params" in names
+    free[layout.size - layout.height :] = True
     n_obs = obs.count
     if free.sum() > 3 * n_obs:
         raise ValueError(f"{free.sum()} parameters but only {3 * n_obs} residuals; add trials")
@@ -279,7 +289,8 @@ class _Fit(eqx.Module):
 
 def _names(layout: _Layout) -> np.ndarray:
     names = ["log mu"] + [f"log rho[{i}]/rho[0]" for i in range(1, layout.n_regions)]
-    names += [f"density_params[{i}]" for i in range(layout.size - layout.n_regions)]
+    names += [f"density_params[{i}]" for i in range(layout.size - layout.n_regions - layout.height)]
+    names += ["com_height/L"] * layout.height
     return np.array(names, dtype=object)
 
 
@@ -302,6 +313,7 @@ def _result(body, layout, names, fit: _Fit, mass) -> IdentifyResult:
         "mu": jnp.where(known[0], fitted.mu, jnp.nan),
         "region_density": jnp.where(jnp.asarray(rho_known), fitted.region_density, jnp.nan),
         "density_params": fitted.density_params,
+        "com_height": jnp.where(known[-1] or not layout.height, fitted.com_height, jnp.nan),
     }
     last = jnp.asarray(np.sum(np.asarray(fit.obs.mask), axis=1).astype(int) - 1)
     return IdentifyResult(
