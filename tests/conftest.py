@@ -117,6 +117,8 @@ COST = {
     "examples": 120,
     "identify": 110,
     "test_solvers.py": 55,
+    "test_com_height.py": 38,
+    "08_thick_bodies.ipynb": 33,
     "test_dynamics.py": 45,
     "test_centred_planning.py": 40,
     "test_friction.py": 30,

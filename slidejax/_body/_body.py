@@ -41,12 +41,10 @@ class Body(eqx.Module):
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
     and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
-    the region `outlines`, the `friction` strategy and `com_height` (m, the COM's height
-    above the table: friction then tilts the pressure, load transfer). The node cloud is the
-    one the strategy asks for (`node_rule`; the centred rule's far-field cloud); with a
-    density function the mass properties come from a high-order rule of their own
-    (`_mass.MASS_RULE`), unless the strategy's `mass_from_cloud` says to take them from its
-    cloud (`GaussQuadrature`).
+    the region `outlines`, the `friction` strategy and `com_height` (m above the table: load
+    transfer). The node cloud is the one the strategy asks for (`node_rule`); with a density
+    function the mass properties come from a rule of their own (`_mass.MASS_RULE`), unless
+    the strategy's `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
     """
 
     mu: Float[Array, ""]
