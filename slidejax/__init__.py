@@ -48,9 +48,12 @@ if TYPE_CHECKING:  # the same names, for type checkers and IDEs (`X as X` marks 
     from ._research import IdentifyResult as IdentifyResult
     from ._research import RobustPlan as RobustPlan
     from ._research import Sensitivity as Sensitivity
+    from ._research import VelocitySensitivities as VelocitySensitivities
+    from ._research import converged_only as converged_only
     from ._research import identify as identify
     from ._research import plan_robust as plan_robust
     from ._research import sensitivity as sensitivity
+    from ._research import velocity_sensitivities as velocity_sensitivities
     from ._solver import AbstractResidual as AbstractResidual
     from ._solver import AbstractShootingSolver as AbstractShootingSolver
     from ._solver import BoundaryValueResidual as BoundaryValueResidual
@@ -84,7 +87,7 @@ _EXPORTS = {
     **dict.fromkeys(["Plan", "initial_guess", "plan"], "_plan"),
     **dict.fromkeys(
         ["Identifiability", "IdentifyResult", "RobustPlan", "Sensitivity", "identify"]
-        + ["plan_robust", "sensitivity"],
+        + ["plan_robust", "sensitivity", "VelocitySensitivities", "converged_only", "velocity_sensitivities"],
         "_research",
     ),
     **dict.fromkeys(

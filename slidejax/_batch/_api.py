@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh
 
+import slidejax._batch._differentiable as _differentiable
+
 from .._body._body import Body
 from .._dynamics._simulate import SolverSettings
 from .._plan._config import PlanConfig
@@ -172,6 +174,7 @@ def plan_batch(
     check_settings: SolverSettings | None = None,
     on_chunk: Callable | None = None,
     stats: dict | None = None,
+    gradient_settings: SolverSettings | None = None,
 ) -> Plan:
     """Plan many goals at once; each row as `plan` would plan it from the same start point.
 
@@ -203,6 +206,16 @@ def plan_batch(
       end), as soon as all of them are final (with warm starts, rows finish wave by wave).
     - `stats`: a dict to fill with `useful_steps` and `executed_steps` (lane utilisation),
       `chunks`, `waves` and `retried` rows.
+    - `gradient_settings`: ODE settings of the backward pass's slides (default
+      `SolverSettings()`, Tsit5 at 1e-9); see below.
+
+    **Gradients:** `jax.grad`, `jax.vjp` and `jax.jacrev` (under `jax.jit` or not) go
+    through `velocity` and `stop_time` to the goals, the starts and the body's parameters
+    (the arguments of `Body.replace`: mu, g, region_density, density_params), by the
+    implicit function theorem: the plans are planned as above, then one forward-mode slide
+    per row at its planned velocity (`_differentiable.py`). Rows that did not converge get
+    NaN gradients; mask them with `slidejax.converged_only`. Forward mode (`jax.jvp`,
+    `jax.jacfwd`) raises; `slidejax.velocity_sensitivities` gives d velocity / d parameter.
 
     **Returns:** a `Plan` whose fields carry a leading axis N, in input order. Rows whose
     goal, start or body is not finite have status NONFINITE and velocity NaN.
@@ -211,6 +224,11 @@ def plan_batch(
     >>> p = slidejax.plan_batch(body, goals)          # goals: (N, 3)
     >>> p.velocity[p.converged], p.message
     """
+    if _differentiable.traced(body, goals, starts):  # under jax.grad / vjp / jit
+        options = {
+            k: v for k, v in locals().items() if k not in ("body", "goals", "starts", "gradient_settings")
+        }
+        return _differentiable.plan_batch_traced(plan_batch, body, goals, starts, options, gradient_settings)
     goals = _poses("goals", goals)
     n = goals.shape[0]
     starts = np.zeros((n, 3)) if starts is None else _poses("starts", starts, n)

@@ -1,5 +1,7 @@
-"""Research tools: identification, trajectory fits, identifiability, robust plans, sensitivity."""
+"""Research tools: identification, trajectory fits, identifiability, robust plans, sensitivity,
+gradients over batches of plans."""
 
+from ._batch_gradients import VelocitySensitivities, converged_only, velocity_sensitivities
 from ._identifiability import Identifiability
 from ._identify import IdentifyResult, identify
 from ._robust import RobustPlan, plan_robust
@@ -10,7 +12,10 @@ __all__ = [
     "IdentifyResult",
     "RobustPlan",
     "Sensitivity",
+    "VelocitySensitivities",
+    "converged_only",
     "identify",
     "plan_robust",
     "sensitivity",
+    "velocity_sensitivities",
 ]
