@@ -100,6 +100,7 @@ nav:
       - Batches and performance: batches.md
       - Command line and files: cli.md
       - Research tools: research.md
+      - Gradients over batches: gradients.md
       - Strikes: strikes.md
   - Notebooks:
       - Reproducing the paper: notebooks/01_reproduce_paper.ipynb
@@ -108,6 +109,7 @@ nav:
       - System identification: notebooks/04_system_identification.ipynb
       - Robust planning: notebooks/05_robust_planning.ipynb
       - Limit surfaces and identification: notebooks/06_limit_surfaces_and_identification.ipynb
+      - Gradients over batches: notebooks/07_batch_gradients.ipynb
   - Design notes: design-notes.md
   - Benchmark results:
       - results/batch_throughput.md
@@ -118,6 +120,7 @@ nav:
       - results/limit_surface_vs_exact.md
       - results/grid_identification.md
       - results/grid_identification_15_trials.md
+      - results/batch_gradients.md
   - API reference:
       - api/index.md
       - Bodies: api/bodies.md
