@@ -23,9 +23,9 @@ import jax
 import jax.core
 import jax.numpy as jnp
 import numpy as np
-from jax._src.interpreters import ad
 from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
+from jax.interpreters import ad
 
 import slidejax._batch._backward as _backward
 from slidejax._batch._parallel import default_threads
