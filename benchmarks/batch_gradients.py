@@ -82,7 +82,7 @@ def throughput(rows: int) -> dict:
     goals = goals_for(rows)
     mu, rho = body.mu, body.region_density
     grad = loss_fn(body, goals)
-    warm = goals_for(256, seed=1)
+    warm = goals_for(64, seed=1)
     grad_warm = loss_fn(body, warm)
     t0 = time.perf_counter()
     jax.block_until_ready(grad_warm(mu, rho))  # compiles everything the timed calls use
@@ -138,7 +138,7 @@ sys_path = __import__("sys").path.insert(0, {here!r})
 from batch_gradients import grid_body, goals_for, loss_fn
 body = grid_body()
 g = jax.block_until_ready(loss_fn(body, goals_for(64))(body.mu, body.region_density))
-from slidejax._batch._parallel import default_threads
+from slidejax._compiled import _aot
 print({{"first_gradient_s": time.perf_counter() - t0, "executables": _aot.TIMINGS}})
 """
 
@@ -238,19 +238,26 @@ def main():
     before = uptime()
     t0 = time.perf_counter()
     result = dict(commit=commit(), uptime_before=before, jax=jax.__version__)
-    result["cold"] = None if "cold" in args.skip else cold_start()
-    result["throughput"] = throughput(args.rows)
-    result["baseline"] = None if "baseline" in args.skip else baseline(args.baseline_goals)
-    result["accuracy"] = [] if "accuracy" in args.skip else accuracy(args.accuracy_goals)
-    result["uptime_after"], result["total_s"] = uptime(), time.perf_counter() - t0
-    OUT.mkdir(exist_ok=True)
-    (OUT / "batch_gradients.json").write_text(json.dumps(result, indent=1))
-    (OUT / "batch_gradients.md").write_text(report(result))
-    print(report(result))
+    result.update(cold=None, throughput=None, baseline=None, accuracy=[])
+    parts = [
+        ("throughput", lambda: throughput(args.rows)),
+        ("baseline", lambda: baseline(args.baseline_goals)),
+        ("accuracy", lambda: accuracy(args.accuracy_goals)),
+        ("cold", cold_start),
+    ]
+    for name, run in parts:  # each part written as soon as it is measured
+        if name in args.skip:
+            continue
+        result[name] = run()
+        result["uptime_after"], result["total_s"] = uptime(), time.perf_counter() - t0
+        OUT.mkdir(exist_ok=True)
+        (OUT / "batch_gradients.json").write_text(json.dumps(result, indent=1))
+        (OUT / "batch_gradients.md").write_text(report(result))
+        print(report(result), flush=True)
 
 
 def report(r: dict) -> str:
-    t, b, c = r["throughput"], r["baseline"], r["cold"]
+    t, b, c = r["throughput"] or {}, r["baseline"], r["cold"]
     lines = [
         "# Gradients through plan_batch",
         "",
@@ -268,8 +275,9 @@ def report(r: dict) -> str:
         ("jax.grad, plans included", "gradient_rows_per_s"),
         ("backward pass alone", "backward_rows_per_s"),
     ):
-        lines.append(f"| {name} | {t['rows']} | {t[key]:.1f} | {t[key] / base:.1f} |")
-    if b:
+        if t:
+            lines.append(f"| {name} | {t['rows']} | {t[key]:.1f} | {t[key] / base:.1f} |")
+    if b and t:
         lines.append(
             f"| baseline vmap(jacrev(plan newton)), mu only | {b['goals']} | {b['rows_per_s']:.1f} | 1.0 |"
         )
