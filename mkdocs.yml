@@ -101,6 +101,7 @@ nav:
       - Dask clusters: dask.md
       - Command line and files: cli.md
       - Research tools: research.md
+      - Gradients over batches: gradients.md
       - Strikes: strikes.md
       - Bodies with thickness: thick-bodies.md
   - Notebooks:
@@ -110,6 +111,7 @@ nav:
       - System identification: notebooks/04_system_identification.ipynb
       - Robust planning: notebooks/05_robust_planning.ipynb
       - Limit surfaces and identification: notebooks/06_limit_surfaces_and_identification.ipynb
+      - Gradients over batches: notebooks/07_batch_gradients.ipynb
       - Bodies with thickness: notebooks/08_thick_bodies.ipynb
   - Design notes: design-notes.md
   - Benchmark results:
@@ -122,6 +124,7 @@ nav:
       - results/limit_surface_vs_exact.md
       - results/grid_identification.md
       - results/grid_identification_15_trials.md
+      - results/batch_gradients.md
       - results/drake_crosscheck.md
   - API reference:
       - api/index.md
