@@ -118,6 +118,8 @@ COST = {
     "identify": 110,
     "test_solvers.py": 55,
     "test_com_height.py": 38,
+    "07_batch_gradients.ipynb": 60,
+    "test_batch_gradients.py": 40,
     "08_thick_bodies.ipynb": 33,
     "test_dynamics.py": 45,
     "test_centred_planning.py": 40,
