@@ -32,7 +32,7 @@ class Prepared:
     """A body for the shared compiled functions: leaves, identity, and how to rebuild it."""
 
     leaves: list
-    identity: tuple
+    identity: str
     friction: str  # the friction strategy as code, for printing
     build: Callable  # () -> the body itself (needed only to compile)
 
@@ -79,12 +79,12 @@ def prepared_file(path: Path, build: Callable) -> Prepared:
             with np.load(io.BytesIO(blob), allow_pickle=False) as z:
                 info = json.loads(str(z["info"]))
                 leaves = [z[f"leaf{i}"] for i in range(info["n"])]
-            return Prepared(leaves, tuple(info["identity"]), info["friction"], lambda: build(path))
+            return Prepared(leaves, str(info["identity"]), info["friction"], lambda: build(path))
         except (OSError, ValueError, KeyError):
             pass  # from another version of the format: prepare it again, and replace it below
     prepared = prepare(build(path))
     if store is not None:
-        info = {"n": len(prepared.leaves), "identity": list(prepared.identity), "friction": prepared.friction}
+        info = {"n": len(prepared.leaves), "identity": prepared.identity, "friction": prepared.friction}
         arrays = {f"leaf{i}": x for i, x in enumerate(prepared.leaves)}
         buffer = io.BytesIO()
         np.savez(buffer, info=np.array(json.dumps(info)), **arrays)
