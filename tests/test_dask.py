@@ -19,6 +19,7 @@ import pytest
 from conftest import TRIANGLE
 
 import slidejax as sj
+import slidejax._dask._api as _api
 import slidejax._dask._cluster as _cluster
 import slidejax._dask._tasks as _tasks
 import slidejax._dask._to_file as _to_file
@@ -192,3 +193,18 @@ def test_bad_options_say_why(triangle, goals):
         sjd.plan_batch(triangle, goals, client=object(), on_chunk=print)
     with pytest.raises(ValueError, match="shard_size"):
         sjd.plan_batch(triangle, goals, client=object(), shard_size=0)
+
+
+def test_default_shard_is_one_per_worker_thread_within_bounds():
+    class TwoThreads:  # what the shard size reads of a client
+        def nthreads(self):
+            return {"tcp://a": 1, "tcp://b": 1}
+
+    lo, hi = _api.SHARD_RANGE
+    assert _api.shard_size_for(None, 20_000, TwoThreads()) == 10_000
+    assert _api.shard_size_for(None, 20_001, TwoThreads()) == 10_001  # two shards, not three
+    assert _api.shard_size_for(None, 10, TwoThreads()) == lo
+    assert _api.shard_size_for(None, 10**9, TwoThreads()) == hi
+    assert _api.shard_size_for(7, 10**9, TwoThreads()) == 7  # given: as given
+    with pytest.raises(ValueError, match="shard_size"):
+        _api.check_shard_size(0)

@@ -134,9 +134,7 @@ def _plan_on_dask(args, body, goals, starts, writer, prefix, bar):
         )
     options = dict(method=args.method, formulation=args.formulation, chunk_size=args.chunk_size)
     options.update(threads=args.threads, max_iterations=args.max_iterations)
-    import slidejax._dask._api as _api
-
-    shard_size = _api.SHARD if args.shard_size is None else args.shard_size
+    shard_size = args.shard_size  # None: one shard per worker thread (`_api.SHARD_RANGE`)
     with _cluster.connect(args.dask) as client:
         on_rows = None if bar is None else bar.update
         return _to_file.plan_into(

@@ -207,7 +207,11 @@ def _parser() -> argparse.ArgumentParser:
         "core), a scheduler address tcp://HOST:PORT, or a scheduler.json file",
     )
     p.add_argument(
-        "--shard-size", type=int, default=None, metavar="N", help="goals per Dask task (default 2500)"
+        "--shard-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="goals per Dask task (default: one per worker thread, 1000-25000)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

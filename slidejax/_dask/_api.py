@@ -14,13 +14,27 @@ import slidejax._dask._cluster as _cluster
 import slidejax._dask._runner as _runner
 import slidejax._dask._tasks as _tasks
 
-SHARD = 2500  # goals per shard: the best measured on 2 workers (docs/dask.md)
+# The default shard: one per worker thread, within these bounds. Each shard runs its own
+# warm-start waves, which pay off only on large shards (docs/dask.md: 2,500-goal shards on 2
+# workers ran at ~0.75x the in-process speed, 10,000-goal ones at ~0.9x); the upper bound
+# keeps the rows in flight, and what a lost worker takes with it, to a few shards.
+SHARD_RANGE = (1_000, 25_000)
 
 
-def check_shard_size(shard_size) -> int:
+def check_shard_size(shard_size) -> int | None:
+    if shard_size is None:
+        return None
     if not isinstance(shard_size, (int, np.integer)) or isinstance(shard_size, bool) or shard_size < 1:
-        raise ValueError(f"shard_size must be an integer >= 1 (goals per task), got {shard_size!r}")
+        raise ValueError(f"shard_size must be an integer >= 1 (goals per task) or None, got {shard_size!r}")
     return int(shard_size)
+
+
+def shard_size_for(shard_size: int | None, n: int, client) -> int:
+    """`shard_size`, or the default for `n` goals on `client`'s cluster (`SHARD_RANGE`)."""
+    if shard_size is not None:
+        return shard_size
+    slots = max(1, sum(client.nthreads().values()))
+    return int(np.clip(-(-n // slots), *SHARD_RANGE))
 
 
 def check_options(options: dict) -> dict:
@@ -52,15 +66,16 @@ def warm_goals(n: int, options: dict) -> slice:
     return slice(0, min(n, 8 * int(options.get("chunk_size", CHUNK)) + 1))
 
 
-def plan_batch(body, goals, starts=None, *, client=None, shard_size: int = SHARD, **plan_batch_options):
+def plan_batch(body, goals, starts=None, *, client=None, shard_size: int | None = None, **plan_batch_options):
     """Plan many goals on a Dask cluster: `slidejax.plan_batch`, one shard per task.
 
     **Arguments:**
     - `body`, `goals`, `starts`: as for `slidejax.plan_batch` (a stacked body is sliced by shard).
     - `client`: a `distributed.Client`; None starts an embedded `LocalCluster` of one
       single-threaded worker process per core, and closes it afterwards.
-    - `shard_size`: goals per task. Larger shards pay the scheduler's per-task cost less
-      often and give the warm-start waves more neighbours; smaller ones balance better.
+    - `shard_size`: goals per task; None: one shard per worker thread, 1,000 to 25,000
+      goals (`SHARD_RANGE`). Larger shards pay the scheduler's per-task cost less often and
+      give the warm-start waves more neighbours; smaller ones balance better.
     - `plan_batch_options`: `slidejax.plan_batch`'s keyword options (`method`,
       `chunk_size`, `tol`, ...), except those that need this process (`on_chunk`,
       `progress`, `workers`, `devices`, `stats`).
@@ -98,7 +113,7 @@ def plan_batch(body, goals, starts=None, *, client=None, shard_size: int = SHARD
         w = warm_goals(n, options)
         warm_body = _tasks.host_rows(host, w.start, w.stop) if batched else host
         _runner.warm_workers(c, warm_body, goals[w], starts[w], options)
-        ranges = _tasks.shard_ranges([(0, n)], shard_size)
+        ranges = _tasks.shard_ranges([(0, n)], shard_size_for(shard_size, n, c))
         failures = _runner.run_shards(c, host, goals, starts, ranges, options, store, batched=batched)
     if failures:
         if fields:  # the failed rows as never solved: NaN, status NONFINITE

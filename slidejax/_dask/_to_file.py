@@ -32,7 +32,7 @@ def plan_into(
     options: dict,
     *,
     client,
-    shard_size: int = _api.SHARD,
+    shard_size: int | None = None,
     prefix: Callable | None = None,
     on_rows: Callable | None = None,
     task: Callable = _tasks.plan_shard,
@@ -60,7 +60,9 @@ def plan_into(
         if on_rows is not None:
             on_rows(b - a)
 
-    ranges = _tasks.shard_ranges(writer.missing(), shard_size)
+    missing = writer.missing()
+    size = _api.shard_size_for(shard_size, sum(stop - lo for lo, stop in missing), client)
+    ranges = _tasks.shard_ranges(missing, size)
     if not ranges:
         return []
     a = ranges[0][0]
@@ -80,7 +82,7 @@ def plan_file(
     starts=None,
     *,
     client=None,
-    shard_size: int = _api.SHARD,
+    shard_size: int | None = None,
     resume: bool = False,
     progress: bool = False,
     **plan_batch_options,
