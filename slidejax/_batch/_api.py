@@ -211,7 +211,7 @@ def plan_batch(
 
     **Gradients:** `jax.grad`, `jax.vjp` and `jax.jacrev` (under `jax.jit` or not) go
     through `velocity` and `stop_time` to the goals, the starts and the body's parameters
-    (the arguments of `Body.replace`: mu, g, region_density, density_params), by the
+    (the arguments of `Body.replace`: mu, g, region_density, density_params, com_height), by the
     implicit function theorem: the plans are planned as above, then one forward-mode slide
     per row at its planned velocity (`_differentiable.py`). Rows that did not converge get
     NaN gradients; mask them with `slidejax.converged_only`. Forward mode (`jax.jvp`,

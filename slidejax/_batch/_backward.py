@@ -10,7 +10,7 @@ root finder's iterations: one compiled, vmapped call of `width` rows, run on the
 chunks like the plans (`_parallel.in_threads`).
 
 The parameters are the keyword arguments of `Body.replace` (mu, g, region_density,
-density_params, and any the body gains): the slide is differentiated through
+density_params, com_height, and any the body gains): the slide is differentiated through
 `body.replace(**params)`, so a parameter's derivative includes everything the body derives
 from it (mass, centre of mass, inertia, node masses), and a new parameter of `replace` is
 covered without a change here.
