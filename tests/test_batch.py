@@ -240,12 +240,13 @@ def warm_batch(triangle):
     return out, waves
 
 
-def test_anchor_jacobians_are_exact(triangle, warm_batch):
-    """The first wave's Jacobians, which warm-start the rest, against central differences.
+def test_anchor_jacobians_match_central_differences(triangle, warm_batch):
+    """The first wave's Jacobians, which warm-start the rest, against central differences
+    of tight simulations.
 
-    They are the forward-mode derivatives of the batch's own discretisation (rtol 2e-8,
-    errors weighted for the landing, `_stop_step`), which match the exact solution's to
-    about 3e-4 relative; they only seed Broyden, which corrects them as it goes."""
+    They are one-sided differences of the certifying simulation (`_engine.
+    _difference_jacobians`, a relative step of 1e-4), good to about 1e-4 relative; they
+    only seed Broyden, which corrects them as it goes."""
     out, waves = warm_batch
     tight = sj.SolverSettings(rtol=1e-12, atol=1e-12)
     poses = jax.jit(jax.vmap(lambda u: sj.simulate(triangle, u, settings=tight).final_pose))

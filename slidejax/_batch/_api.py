@@ -149,7 +149,7 @@ BATCH_METHOD = "broyden_model"
 BATCH_SETTINGS = SolverSettings(rtol=2e-8, atol=2e-8, landing_errors=True)
 CHUNK = 64
 # Waves: 1/16 of the goals from the automatic guess, then all the rest warm-started from them
-# (each anchor costs an exact Jacobian, and cold lanes vary more in steps than warm ones).
+# (each anchor costs a Jacobian, and cold lanes vary more in steps than warm ones).
 FIRST_WAVE = 1 / 16  # share of the goals planned from the automatic guess
 GROWTH = 16.0  # each later wave: (GROWTH - 1) x everything solved before it
 ANGLE_LENGTH = 0.5  # metres that one radian counts as when looking for the nearest goal

@@ -10,8 +10,9 @@ failed, certifies the lanes' landings, reports finished input ranges in order, a
 lane utilisation.
 
 Widths: `width` (`plan_batch`'s `chunk_size`) is the rows of one compiled call, the goals
-of a chunk or the lanes of one thread, and also the rows of an exact-Jacobian call and of
-each range handed to `on_chunk`; `CHECK_WIDTH` the rows of a certifying call.
+of a chunk or the lanes of one thread, and also the rows of each range handed to
+`on_chunk`; `CHECK_WIDTH` the rows of a certifying call (and of the differences that give
+the anchors' Jacobians).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from ._chunk import BatchSetup, solve_chunk
 from ._parallel import in_threads, in_workers
 
 CHECK_WIDTH = 32  # rows per vmapped certifying call: narrow, since a call runs until its slowest row
+DIFFERENCE_STEP = 1e-4  # relative step of `_difference_jacobians`
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,52 +149,81 @@ def _chunks(rows, width, goals, starts, setup: BatchSetup, warm):
     return tasks, spans
 
 
-def _exact_jacobians(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
-    """Exact Jacobians at the answers of converged `rows` (for the rows they will warm-start),
-    `width` rows a call on `threads` threads: the next wave waits for them."""
+def _anchor_jacobians(setup: BatchSetup, rows, goals_local, starts, threads, run):
+    """Jacobians at the answers of converged `rows` (for the rows they will warm-start), by
+    differences of their certifying simulations (`_difference_jacobians`): the next wave
+    waits for them."""
     rows = rows[run.out["converged"][rows]]
     v = velocity_to_start_frame(run.out["velocity"][rows], starts[rows])
-    run.out["jacobian"][rows] = _jacobians(setup, goals_local[rows], v, width, threads)
-    run.out["ode_solves"][rows] += 4
+    pose = to_start_frame(run.out["final_pose"][rows], starts[rows])
+    run.out["jacobian"][rows] = _difference_jacobians(setup, goals_local[rows], v, pose, threads)
+    run.out["ode_solves"][rows] += 3
 
 
-def _certify(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
+def _checks(setup: BatchSetup, goals_local, velocity, jac, pose, before, fix: bool, threads):
+    """`_certify.step` for every row (start frame), `CHECK_WIDTH` rows a call on `threads`
+    threads: a `Check` of rows (numpy)."""
+    width = CHECK_WIDTH
+
+    def one(idx):
+        pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
+        point = (velocity[pad], jac[pad], pose[pad])
+        prior = (before[0][pad], before[1][pad])
+        fixing = np.full(width, fix)
+        fields = _lane_calls.certify_rows(setup.body, goals_local[pad], *point, prior, fixing, setup.config)
+        return {k: x[: idx.size] for k, x in fields.items()}
+
+    n = len(velocity)
+    done = list(in_threads(one, [np.arange(s, min(s + width, n)) for s in range(0, n, width)], threads))
+    return _certify_mod.Check(**{k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS})
+
+
+def _difference_jacobians(setup: BatchSetup, goals_local, velocity, pose, threads):
+    """d(final pose)/d(velocity) at start-frame `velocity` rows that the certifying simulation
+    lands at `pose`, by one-sided differences of that simulation: 3 more per row.
+
+    It holds each landing to a few 1e-9 (`_certify.settings_for`), so a relative step of
+    `DIFFERENCE_STEP` gives the Jacobian to about 1e-4: what a warm start and a correction
+    need (Broyden refines it), from the executable the batch certifies with, where a
+    forward-mode program of its own would take seconds to trace and compile (issue 19)."""
+    n = len(velocity)
+    if n == 0:
+        return np.zeros((0, 3, 3))
+    speed = np.hypot(velocity[:, 0], velocity[:, 1]) + float(setup.body.radius) * np.abs(velocity[:, 2])
+    floor = 0.1 * np.stack([speed, speed, speed / float(setup.body.radius)], axis=1)
+    h = DIFFERENCE_STEP * np.maximum(np.abs(velocity), floor)  # (n, 3), by velocity component
+    shifted = (velocity[:, None, :] + h[:, :, None] * np.eye(3)).reshape(-1, 3)
+    goals3 = np.repeat(goals_local, 3, axis=0)
+    eye = np.broadcast_to(np.eye(3), (3 * n, 3, 3))
+    zeros = np.zeros((3 * n, 3))
+    check = _checks(setup, goals3, shifted, eye, zeros, (shifted, zeros), False, threads)
+    moved = check.pose.reshape(n, 3, 3) - pose[:, None, :]  # [row, velocity component, pose]
+    jac = np.swapaxes(moved / h[:, :, None], 1, 2)
+    usable = np.all(check.stopped.reshape(n, 3), axis=1) & np.all(np.isfinite(jac), axis=(1, 2))
+    return np.where(usable[:, None, None], jac, np.nan)
+
+
+def _certify(setup: BatchSetup, rows, goals_local, starts, threads, run):
     """Certify the landings of the lanes' converged `rows` (`_certify`): one accurate
     simulation each, then up to `CORRECTIONS` Newton-corrected ones for the rows it does not
-    certify, each pass `CHECK_WIDTH` rows a call on `threads` threads over just those rows.
-    Broyden's secant Jacobian can be far off on a spin-heavy slide, so the corrections start
-    from the exact one (`width` rows per call)."""
-    host_body, config = setup.body, setup.config
+    certify, each pass over just those rows (`_checks`). Broyden's secant Jacobian can be far
+    off on a spin-heavy slide, so the corrections start from differences of the check."""
+    config = setup.config
     out = run.out
     # the solved rows: the lanes' own landing check is provisional (CONVERGED or NOT_LANDED)
     todo = rows[out["converged"][rows] | (out["status"][rows] == PlanStatus.NOT_LANDED)]
     # rows of similar cost share a vmapped call: by the steps of their last loose simulation
     todo = todo[np.argsort(_last_steps(out["steps"][todo]), kind="stable")]
-    width = CHECK_WIDTH
     v = velocity_to_start_frame(out["velocity"][todo], starts[todo])
     jac, pose = out["jacobian"][todo], np.zeros((todo.size, 3))  # lanes plan the event form: 3 x 3
     before, best = (v, pose), None  # the secant's far end; the best checks so far
     for attempt in range(_certify_mod.CORRECTIONS + 1):
         if todo.size == 0:
             break
-
         if attempt == 1 and not _lanes.two_kinds(config.method):
-            jac = _jacobians(setup, goals_local[todo], v, width, threads)
-            out["ode_solves"][todo] += 4  # 1 + 3 problems each, by forward mode
-
-        def one(idx, fix=attempt > 0):
-            pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
-            g, prior = goals_local[todo[pad]], (before[0][pad], before[1][pad])
-            fixing = np.full(width, fix)
-            point = (v[pad], jac[pad], pose[pad])
-            fields = _lane_calls.certify_rows(host_body, g, *point, prior, fixing, config)
-            return {k: x[: idx.size] for k, x in fields.items()}
-
-        parts = [np.arange(s, min(s + width, todo.size)) for s in range(0, todo.size, width)]
-        done = list(in_threads(one, parts, threads))
-        new = _certify_mod.Check(
-            **{k: np.concatenate([d[k] for d in done]) for k in _lane_calls.CHECK_FIELDS}
-        )
+            jac = _difference_jacobians(setup, goals_local[todo], v, pose, threads)
+            out["ode_solves"][todo] += 3
+        new = _checks(setup, goals_local[todo], v, jac, pose, before, attempt > 0, threads)
         if best is None:
             best, before = new, (new.velocity, new.pose)
         else:
@@ -201,18 +232,6 @@ def _certify(setup: BatchSetup, rows, goals_local, starts, width, threads, run):
         again = ~best.certified & best.stopped
         best, before = jax.tree_util.tree_map(lambda x: x[again], (best, before))
         todo, v, pose, jac = todo[again], best.velocity, best.pose, best.jacobian
-
-
-def _jacobians(setup: BatchSetup, goals_local, velocities, width, threads):
-    """Exact Jacobians of the final pose at start-frame `velocities`, `width` rows a call."""
-
-    def one(idx):
-        pad = np.concatenate([idx, np.full(width - idx.size, idx[0])])
-        g, v = goals_local[pad], velocities[pad]
-        return _lane_calls.exact_jacobians(setup.body, g, v, setup.config)[: idx.size]
-
-    parts = [np.arange(s, min(s + width, len(velocities))) for s in range(0, len(velocities), width)]
-    return np.concatenate([np.zeros((0, 3, 3)), *in_threads(one, parts, threads)])
 
 
 def _last_steps(steps):
@@ -248,8 +267,7 @@ def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, thread
     schedule = [valid] if waves is None else _warm.waves(valid, waves.first, waves.growth)
     lanes = uses_lanes(config.method, config.formulation, workers=workers, mesh=mesh, batched=setup.batched)
     if lanes:  # what the lanes will need after their first wave compiles beside them
-        exact = waves is not None and not config.method.evaluation_gives_jacobian
-        _lane_calls.prefetch(setup.body, config, CHECK_WIDTH, width if exact else None)
+        _lane_calls.prefetch(setup.body, config, CHECK_WIDTH)
     lock = threading.Lock()
 
     def done(rows, fields):
@@ -307,9 +325,9 @@ def run_waves(setup: BatchSetup, goals, starts, good, run: Run, *, width, thread
                 if run.stats is not None:
                     run.stats["retried"] += int(failed.size)
         if lanes:
-            _certify(setup, rows, goals_local, starts, width, threads, run)
+            _certify(setup, rows, goals_local, starts, threads, run)
         if k < len(schedule) - 1 and not config.method.evaluation_gives_jacobian:
-            _exact_jacobians(setup, rows, goals_local, starts, width, threads, run)
+            _anchor_jacobians(setup, rows, goals_local, starts, threads, run)
         solved = np.concatenate([solved, rows])
         run.final[rows] = True
         run.report()

@@ -125,29 +125,6 @@ class LaneCalls:
         return plans, {k: out[k] for k in POOL_KEYS}, out["steps"]
 
 
-def _jacobians_executable(body, config: PlanConfig, width: int):
-    """(run, leaves) of `_lanes.jacobians_at` for `width` rows."""
-    leaves, rebuild, identity = _aot.split(body)
-    example = (leaves, np.zeros((width, 3)), np.zeros((width, 3)))
-
-    def make():
-        def fn(leaves, g, v):
-            return {"jacobian": _lanes.jacobians_at(rebuild(leaves), g, v, config)}
-
-        return fn
-
-    # forward mode, the hot code of the waves: XLA's own options (see `_aot.CPU_OPTIONS`)
-    key = (config.key(), identity)
-    run = _aot.compiled("lanes_jacobians", make, example, ("jacobian",), key, fast_compile=False)
-    return run, leaves
-
-
-def exact_jacobians(body, goals_local, velocities, config: PlanConfig):
-    """`_lanes.jacobians_at` through `_aot`: (k, 3, 3) numpy, for (k, 3) inputs."""
-    run, leaves = _jacobians_executable(body, config, len(goals_local))
-    return np.asarray(run(leaves, np.asarray(goals_local, float), np.asarray(velocities, float))["jacobian"])
-
-
 CHECK_FIELDS = tuple(_certify.Check.__dataclass_fields__)
 
 
@@ -185,19 +162,15 @@ def certify_rows(body, goals_local, velocities, jacobians, poses, before, correc
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def prefetch(body, config: PlanConfig, check_width: int, jacobian_width: int | None):
-    """Compile the certifying (and, for waves, the exact-Jacobian) executables on threads of
-    their own while the lanes compile theirs: independent programs compile side by side on
-    the cores. A failure here is left to the real call to raise."""
+def prefetch(body, config: PlanConfig, check_width: int):
+    """Compile the certifying executable on a thread of its own while the lanes compile
+    theirs: independent programs compile side by side on the cores. A failure here is left
+    to the real call to raise."""
 
-    def build(fn, width):
+    def build():
         try:
-            fn(body, config, width)
+            _certify_executable(body, config, check_width)
         except Exception:  # noqa: BLE001 - the call that needs it compiles again and raises
             pass
 
-    jobs = [(_certify_executable, check_width)]
-    if jacobian_width is not None:
-        jobs.append((_jacobians_executable, jacobian_width))
-    for fn, width in jobs:
-        threading.Thread(target=build, args=(fn, width), daemon=True).start()
+    threading.Thread(target=build, daemon=True).start()

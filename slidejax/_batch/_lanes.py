@@ -31,7 +31,6 @@ from .._plan._config import PlanConfig
 from .._plan._guess import ROUNDS, closed_form, model_jacobian, rescale
 from .._plan._planner import FORMULATIONS, outcome
 from .._solver._base import ShootingState
-from .._solver._jacobians import value_and_jacobian
 
 TRACES = {"lanes": 0}  # traces of `cycle_lanes` (one per compilation), read by the tests
 
@@ -232,14 +231,3 @@ def cycle_lanes(body, lanes, new, refill, config: PlanConfig, value_only: bool =
 def make_lanes(body, new, config: PlanConfig):
     """Fresh lanes for the refill inputs `new` = (goal, start, warm v, warm J, use warm, row)."""
     return jax.vmap(lambda g, s, v, j, u, r: fresh(body, g, s, v, j, u, r, config))(*new)
-
-
-def jacobians_at(body, goals_local, velocities, config: PlanConfig):
-    """d(final pose)/d(velocity) at each (start frame) velocity, by forward mode: n + 1 problems."""
-    residual, tol = _residual(config), config.tol
-
-    def one(g, v):
-        _, _, jac = value_and_jacobian(residual, v, (body, g, tol))
-        return jac * tol.pose_scale()[:, None]
-
-    return jax.vmap(one)(goals_local, velocities)
