@@ -45,6 +45,9 @@ import slidejax._compiled._cache as _cache
 
 # Custom calls a fresh process can run once `_prepare_load` has registered them.
 _LOADABLE_CALLS = re.compile(r"lapack_\w+")
+# The first byte of a file: whether its executable calls LAPACK. Registering LAPACK imports
+# SciPy (0.7 s), which a file without it skips (slidejax's own solves are `_linalg`'s).
+_USES_LAPACK, _NO_LAPACK = b"L", b"-"
 # Fast compilation (`compiled(..., fast_compile=True)`): XLA's classic CPU fusion emitters
 # compile faster for slightly slower code (measured in the docs' design notes). Empty: XLA's defaults.
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
@@ -203,8 +206,11 @@ def _checked(loaded, path: Path, fresh, name_key: str):
     return run
 
 
-def _serialisable(lowered) -> bool:
-    calls = set(re.findall(r"stablehlo\.custom_call @([\w.]+)", lowered.as_text()))
+def _custom_calls(lowered) -> set[str]:
+    return set(re.findall(r"stablehlo\.custom_call @([\w.]+)", lowered.as_text()))
+
+
+def _serialisable(calls: set[str]) -> bool:
     return all(_LOADABLE_CALLS.fullmatch(c) for c in calls)
 
 
@@ -257,11 +263,14 @@ def _load_or_compile(name_key, make, args, out_keys, options):
 
     # `read_trusted` vouches for the file before pickle sees it; None: missing or not trusted.
     t_load = time.perf_counter()
-    blob = _cache.read_trusted(path) if path is not None and _prepare_load() else None
+    blob = _cache.read_trusted(path) if path is not None else None
+    # its first byte says whether it calls LAPACK, whose kernels must be registered first
+    if blob is not None and blob[:1] == _USES_LAPACK and not _prepare_load():
+        blob = None
     if blob is not None:
         assert path is not None  # `blob` was read from it
         try:
-            loaded = se.deserialize_and_load(blob, in_tree, out_tree)
+            loaded = se.deserialize_and_load(blob[1:], in_tree, out_tree)
         except Exception:  # a foreign file (another jaxlib) costs a compilation, never the run
             loaded = None
         if loaded is not None:
@@ -275,10 +284,13 @@ def _load_or_compile(name_key, make, args, out_keys, options):
     # An executable that jax's persistent cache handed back does not serialise completely.
     # a flag jax adds to its Config as a property at import, unknown to pyright
     cache_on = bool(jax.config.jax_compilation_cache_dir)  # pyright: ignore[reportAttributeAccessIssue]
-    if path is not None and not cache_on and _serialisable(lowered) and _prepare_load():
+    calls = _custom_calls(lowered)
+    lapack = any(c.startswith("lapack_") for c in calls)
+    if path is not None and not cache_on and _serialisable(calls) and (not lapack or _prepare_load()):
         try:
             blob, _, _ = se.serialize(executable)
         except (ValueError, NotImplementedError):
             return executable  # not serialisable here: the next run compiles it again
-        _cache.write_atomic(path, blob)  # an unwritable cache only costs the next run a compilation
+        flag = _USES_LAPACK if lapack else _NO_LAPACK
+        _cache.write_atomic(path, flag + blob)  # an unwritable cache only costs the next run a compilation
     return executable

@@ -28,6 +28,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from .._linalg import inv as small_inv
 from ._base import AbstractFriction
 from ._common import safe_rsqrt
 
@@ -155,7 +156,7 @@ class LimitSurface(AbstractFriction):
         """Dimensionless wrench u(t) of the module docstring for a twist t = (v_x, v_y, L w)."""
         m = self.matrices
         if self.kind == "ellipsoid":
-            return ellipsoid_wrench(jnp.linalg.inv(m[0]), t)
+            return ellipsoid_wrench(small_inv(m[0]), t)
         return quartic_wrench(m, t, int(self.newton_steps))
 
     def body_frame(self, body, vb, w):

@@ -33,6 +33,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._dynamics._simulate import SolverSettings, simulate
 from .._frames import array_namespace
+from .._linalg import solve as small_solve
 from .._solver._jacobians import secant_update
 from .._status import SimulationStatus
 from ._guess import model_jacobian
@@ -101,7 +102,7 @@ def step(body, goal_local, velocity, jac, pose, before, correct, tol, settings) 
     # the closed-form model where no Jacobian is given (the tpbv form's is not the pose's)
     jac = jnp.where(jnp.all(jnp.isfinite(jac)), jac, model_jacobian(body, velocity))
     jac = secant_update(jac, velocity - before[0], pose - before[1])
-    newton = jnp.linalg.solve(jac, pose - goal_local)
+    newton = small_solve(jac, pose - goal_local)
     v = jnp.where(correct & jnp.all(jnp.isfinite(newton)), velocity - newton, velocity)
     traj = simulate(body, v, settings=settings, adjoint=diffrax.ForwardMode())
     assert traj.error is not None  # `simulate` always estimates it

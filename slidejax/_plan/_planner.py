@@ -21,6 +21,7 @@ import optimistix as optx
 
 from .._dynamics._simulate import SolverSettings, simulate
 from .._frames import rotation, to_start_frame, to_world, velocity_to_start_frame, velocity_to_world
+from .._linalg import solve as small_solve
 from .._solver import AbstractResidual, AbstractShootingSolver, Broyden, FDNewton, Newton
 from .._solver._residuals import BoundaryValueResidual, EventResidual, Tolerance
 from .._status import PlanStatus
@@ -69,7 +70,7 @@ def _implicit(settings):
         goal_local, dyn_body, static_body, v_star = res
         body = eqx.combine(dyn_body, static_body)
         jac = jax.jacfwd(lambda v: _pose_error(body, settings, v, goal_local, diffrax.ForwardMode()))(v_star)
-        lam = jnp.linalg.solve(jac.T, g)
+        lam = small_solve(jac.T, g)
 
         def err(goal_l, dyn):
             return _pose_error(

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
+from .._linalg import solve as small_solve
 from .._status import PlanStatus
 from ._formulation import Shot
 from ._jacobians import given_jacobian
@@ -223,7 +224,7 @@ class AbstractShootingSolver(optx.AbstractRootFinder):
 
     def propose(self, y, state):
         """The next trial point: (s_new, step, singular)."""
-        direction = jnp.linalg.solve(state.jac, -state.f)
+        direction = small_solve(state.jac, -state.f)
         singular = ~_finite(direction)
         direction = jnp.where(singular, 0.0, direction)
         step = state.step_length * direction
