@@ -117,9 +117,24 @@ def step(body, goal_local, velocity, jac, pose, before, correct, tol, settings) 
 
 def certify(body, goal_local, velocity, jac, tol, settings=None, corrections: int = CORRECTIONS) -> Check:
     """Certify `velocity` (start frame) for `goal_local`, correcting it up to `corrections`
-    times with the pose Jacobian `jac`: the loop of `plan` (one simulation in the graph)."""
+    times with the pose Jacobian `jac`: the loop of `plan`. The first pass is the loop's
+    first iteration (no correction, no secant step), so the graph holds one simulation."""
     settings = settings_for(tol) if settings is None else settings
-    first = step(body, goal_local, velocity, jac, goal_local, (velocity, goal_local), False, tol, settings)
+    dtype = jnp.result_type(velocity)
+    nothing = jnp.zeros((3,), dtype)
+    # no check yet: `shots` 0 marks it, so that the first check is kept whatever its miss
+    start = Check(
+        velocity,
+        goal_local,
+        nothing[0],
+        nothing,
+        jnp.asarray(True, bool),
+        jnp.asarray(False, bool),
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(jac, dtype),
+        jnp.asarray(jnp.inf, dtype),
+    )
 
     def more(carry):
         best, _ = carry
@@ -127,10 +142,14 @@ def certify(body, goal_local, velocity, jac, tol, settings=None, corrections: in
 
     def again(carry):
         best, other = carry
-        new = step(body, goal_local, best.velocity, best.jacobian, best.pose, other, True, tol, settings)
-        return keep_best(best, new)
+        first = best.shots == 0
+        new = step(body, goal_local, best.velocity, best.jacobian, best.pose, other, ~first, tol, settings)
+        kept = keep_best(best, new)
+        return jax.tree_util.tree_map(
+            lambda a, b: jnp.where(first, a, b), (new, (new.velocity, new.pose)), kept
+        )
 
-    return jax.lax.while_loop(more, again, (first, (first.velocity, first.pose)))[0]
+    return jax.lax.while_loop(more, again, (start, (velocity, goal_local)))[0]
 
 
 def keep_best(best: Check, new: Check):
