@@ -243,7 +243,7 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
     assert 2 <= len(saved) < n // chunk, "the kill should land between chunks"
     assert not (tmp_path / "plans.csv").exists()
     # Mark the saved rows (stop_time := -1) to see whether the resumed run redoes them, and
-    # sign the marked files in the manifest as the writer would have.
+    # sign the marked files in the parts' journal as the writer would have.
     marked = []
     for p in saved:
         start = int(p.stem.split("_")[1])
@@ -252,11 +252,11 @@ def test_batch_survives_kill_9_and_resumes(tmp_path, capsys):
             row[6] = "-1.0"
             marked.append(start + i)
         p.write_text("\n".join(",".join(row) for row in rows) + "\n")
-    info = json.loads((parts / "manifest.json").read_text())
-    for part in info["parts"]:
+    listed = [json.loads(line) for line in (parts / "journal.jsonl").read_text().splitlines()]
+    for part in listed:
         data = (parts / f"part_{part['start']:09d}_{part['stop']:09d}.csv").read_bytes()
         part["sha256"] = hashlib.sha256(data).hexdigest()
-    (parts / "manifest.json").write_text(json.dumps(info))
+    (parts / "journal.jsonl").write_text("".join(json.dumps(part) + "\n" for part in listed))
     damaged = saved[-1]  # truncated in the middle of a row, as a full disk leaves it
     damaged.write_text(damaged.read_text()[:-40])
     lost = list(range(int(damaged.stem.split("_")[1]), int(damaged.stem.split("_")[2])))

@@ -65,13 +65,20 @@ def test_result_writer_round_trip_and_resume(tmp_path):
 
 
 def test_manifest_holds_a_checksum_per_part(tmp_path):
+    """Each write appends its part's range and checksum to the journal; a resume folds the
+    journal into the manifest."""
     goals = goals_for(4)
     writer = _writer.ResultWriter(tmp_path / "p.csv", goals, "k")
     rows = _writer.result_rows(goals, FakePlan(4))
     for start in range(4):
         writer.write(start, rows[start : start + 1])
-        info = json.loads(writer.manifest.read_text())
-        assert [(p["start"], p["stop"]) for p in info["parts"]] == [(i, i + 1) for i in range(start + 1)]
+        lines = (writer.parts / "journal.jsonl").read_text().splitlines()
+        listed = [(p["start"], p["stop"]) for p in map(json.loads, lines)]
+        assert listed == [(i, i + 1) for i in range(start + 1)]
+    _writer.ResultWriter(tmp_path / "p.csv", goals, "k", resume=True)
+    info = json.loads(writer.manifest.read_text())
+    assert info["version"] == 3 and not (writer.parts / "journal.jsonl").exists()
+    assert [(p["start"], p["stop"]) for p in info["parts"]] == [(i, i + 1) for i in range(4)]
     for part in info["parts"]:
         data = writer._part_path(part["start"], part["stop"]).read_bytes()
         assert part["sha256"] == hashlib.sha256(data).hexdigest()

@@ -30,44 +30,52 @@ CALL_GOALS = 1024  # goals per plan_batch call (each `on_chunk` range is saved a
 
 
 def cmd_batch(args):
-    from ._io import load_body, read_goals, resolve_body
+    from ._goal_files import EveryPth, open_goals
+    from ._io import load_body, resolve_body
     from ._shards import SHARD_COLUMNS, parse_shard, shard_rows
-    from ._writer import RESULT_COLUMNS, ResultWriter, fingerprint, read_results
+    from ._writer import RESULT_COLUMNS, ResultWriter, fingerprint, status_counts
 
     for name in ("chunk_size", "workers", "threads", "shard_size"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     shard = None if args.shard is None else parse_shard(args.shard)
     body = load_body(args.body)
-    goals, starts = read_goals(args.goals)
-    n_all = len(goals)
-    rows = np.arange(n_all) if shard is None else shard_rows(n_all, *shard)
-    goals, starts = goals[rows], None if starts is None else starts[rows]
+    # The goals are read range by range (`_goal_files`): a goal file of any length is held a
+    # part at a time, here and in `--dask`'s client.
+    source = open_goals(args.goals)
+    n_all = source.n
+    if shard is not None:
+        shard_rows(n_all, *shard)  # checks that shard K of P has rows
+        source = EveryPth(source, *shard)
     options = (args.method, args.formulation, args.max_iterations, shard)
-    key = fingerprint(goals, starts, resolve_body(args.body).read_bytes(), *options)
+    key = fingerprint(
+        source.column("goals"), source.column("starts"), resolve_body(args.body).read_bytes(), *options
+    )
     columns = RESULT_COLUMNS if shard is None else SHARD_COLUMNS
-    writer = ResultWriter(args.out, goals, key, resume=args.resume, columns=columns)
+    writer = ResultWriter(args.out, source, key, resume=args.resume, columns=columns)
     for name, why in writer.rejected:
         print(f"resume: {name} {why}: planning its goals again", file=sys.stderr)
     if writer.resumed:
-        print(f"resuming: {writer.n_done} of {len(goals)} goals already done", file=sys.stderr)
+        print(f"resuming: {writer.n_done} of {source.n} goals already done", file=sys.stderr)
     tag = None if shard is None else f"{shard[0]}/{shard[1]}"
 
     def prefix(lo, hi):  # a shard's row, shard and n_goals columns
-        return None if tag is None else [[str(r), tag, str(n_all)] for r in rows[lo:hi]]
+        if shard is None:
+            return None
+        return [[str(shard[0] + shard[1] * i), tag, str(n_all)] for i in range(lo, hi)]
 
-    bar = _progress_bar(args, len(goals), writer.n_done)
+    bar = _progress_bar(args, source.n, writer.n_done)
     failures = []
     try:
         if args.dask is not None:
-            failures = _plan_on_dask(args, body, goals, starts, writer, prefix, bar)
+            failures = _plan_on_dask(args, body, source, writer, prefix, bar)
         else:
-            _plan_here(args, body, goals, starts, writer, prefix, bar)
+            _plan_here(args, body, source, writer, prefix, bar)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()
         print(
-            f"interrupted: {writer.n_done} of {len(goals)} goals saved in {writer.parts}; "
+            f"interrupted: {writer.n_done} of {source.n} goals saved in {writer.parts}; "
             "run the same command with --resume to continue",
             file=sys.stderr,
         )
@@ -78,20 +86,19 @@ def cmd_batch(args):
         for f in failures:
             print(f"dask: {f}", file=sys.stderr)
         print(
-            f"{len(failures)} shard(s) failed; the other {writer.n_done} of {len(goals)} goals are saved in "
+            f"{len(failures)} shard(s) failed; the other {writer.n_done} of {source.n} goals are saved in "
             f"{writer.parts}: run the same command with --resume to plan the failed rows again",
             file=sys.stderr,
         )
         return 1
     out = writer.finish()
-    names, counts = np.unique(read_results(out)["status"], return_counts=True)
-    summary = ", ".join(f"{c} {n}" for n, c in zip(names, counts))
+    summary = ", ".join(f"{c} {n}" for n, c in sorted(status_counts(out).items()))
     what = "" if tag is None else f" (shard {tag} of {n_all} goals; slidejax merge assembles the shards)"
-    print(f"wrote {len(goals)} plans to {out}{what} ({summary})")
+    print(f"wrote {source.n} plans to {out}{what} ({summary})")
     return 0
 
 
-def _plan_here(args, body, goals, starts, writer, prefix, bar):
+def _plan_here(args, body, source, writer, prefix, bar):
     """Plan the rows `writer` misses in this process, one `plan_batch` call per range."""
     import slidejax as sj
 
@@ -100,18 +107,19 @@ def _plan_here(args, body, goals, starts, writer, prefix, bar):
     step = CALL_GOALS
     calls = [(a, min(a + step, stop)) for lo, stop in writer.missing() for a in range(lo, stop, step)]
     for a, b in calls:
+        goals, starts = source.read(a, b)
 
-        def save(start, chunk, offset=a):
+        def save(start, chunk, offset=a, goals=goals):
             n = len(np.asarray(chunk.velocity))
             lo = offset + start
-            writer.write(lo, result_rows(goals[lo : lo + n], chunk, prefix(lo, lo + n)))
+            writer.write(lo, result_rows(goals[start : start + n], chunk, prefix(lo, lo + n)))
             if bar is not None:
                 bar.update(n)
 
         sj.plan_batch(
             body,
-            goals[a:b],
-            None if starts is None else starts[a:b],
+            goals,
+            starts,
             args.method,
             args.formulation,
             chunk_size=args.chunk_size,
@@ -122,7 +130,7 @@ def _plan_here(args, body, goals, starts, writer, prefix, bar):
         )
 
 
-def _plan_on_dask(args, body, goals, starts, writer, prefix, bar):
+def _plan_on_dask(args, body, source, writer, prefix, bar):
     """Plan the rows `writer` misses on the Dask cluster `--dask` names, a part per shard;
     returns the shards that failed for good."""
     import slidejax._dask._cluster as _cluster
@@ -140,8 +148,8 @@ def _plan_on_dask(args, body, goals, starts, writer, prefix, bar):
         return _to_file.plan_into(
             writer,
             body,
-            goals,
-            starts,
+            source,
+            None,
             options,
             client=client,
             shard_size=shard_size,

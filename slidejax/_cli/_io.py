@@ -14,20 +14,19 @@ or, for piecewise-constant density, `[[regions]]` tables each with `vertices` an
 `along`, `radial`), `model = "gauss"` (keys `order`, `subdivisions`, `smoothing`) or
 `model = "exact"` (keys `switch`, `fallback_order`). Unknown keys are errors.
 
-The resumable writer of batch results lives in `_writer.py`.
+Goal files are read in `_goal_files.py` (`read_goals`, and range by range), the
+resumable writer of batch results lives in `_writer.py`.
 """
 
 from __future__ import annotations
 
-import csv
 import importlib.resources
 import tomllib
 from pathlib import Path
 
-import numpy as np
-
 from .. import _friction
 from .._body._body import Body
+from ._goal_files import read_goals as read_goals  # noqa: F401  (public name, re-exported by the package)
 from ._writer import ResultWriter as ResultWriter  # noqa: F401  (public name, re-exported by the package)
 
 _TOP_KEYS = ("name", "vertices", "density", "regions", "mu", "g", "friction", "com_height")
@@ -40,8 +39,6 @@ _FRICTION_MODELS = {
 }
 _INT_KEYS = ("order", "subdivisions", "fallback_order")
 
-GOAL_COLUMNS = ("X", "Y", "theta")
-START_COLUMNS = ("X0", "Y0", "theta0")
 EXAMPLE_BODIES = ("triangle", "rectangle", "pentagon", "uneven_rectangle")
 EXAMPLE_GOALS = "goals.csv"
 
@@ -178,66 +175,3 @@ def load_body(path) -> Body:
         return body_from_dict(data)
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
-
-
-def read_goals(path):
-    """Goals (N, 3) and starts (N, 3) or None from a CSV (header `X,Y,theta`, optional
-    `X0,Y0,theta0`) or a .npy array of shape (N, 3). Raises ValueError saying where."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such file")
-    if path.suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as e:
-            raise ValueError(f"{path}: not a readable .npy array: {e}") from None
-        if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0 or arr.dtype.kind not in "iuf":
-            raise ValueError(f"{path}: need a numeric (N, 3) array of goals, got {arr.dtype} {arr.shape}")
-        arr = arr.astype(np.float64)
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{path}: row {int(np.argmin(np.isfinite(arr).all(axis=1)))} is not finite")
-        return arr, None
-    return _read_goal_csv(path)
-
-
-def _read_goal_csv(path: Path):
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None:
-            raise ValueError(f"{path}: empty file; the first line must be the header X,Y,theta")
-        names = [h.strip() for h in header]
-        allowed = GOAL_COLUMNS + START_COLUMNS
-        for name in names:
-            if name not in allowed:
-                raise ValueError(f"{path}, line 1: unknown column {name!r}; allowed: {', '.join(allowed)}")
-        if len(set(names)) != len(names) or not set(GOAL_COLUMNS) <= set(names):
-            raise ValueError(f"{path}, line 1: the header needs X,Y,theta once each (got {','.join(names)})")
-        has_start = any(n in names for n in START_COLUMNS)
-        if has_start and not set(START_COLUMNS) <= set(names):
-            raise ValueError(f"{path}, line 1: give all of X0,Y0,theta0 or none of them")
-        rows = []
-        for cells in reader:
-            if not any(c.strip() for c in cells):
-                continue  # blank line
-            line = reader.line_num
-            if len(cells) != len(names):
-                raise ValueError(f"{path}, line {line}: expected {len(names)} values, got {len(cells)}")
-            row = []
-            for col, (name, cell) in enumerate(zip(names, cells), start=1):
-                try:
-                    x = float(cell)
-                except ValueError:
-                    raise ValueError(
-                        f"{path}, line {line}, column {col} ({name}): {cell.strip()!r} is not a number"
-                    ) from None
-                if not np.isfinite(x):
-                    raise ValueError(f"{path}, line {line}, column {col} ({name}): {x} is not finite")
-                row.append(x)
-            rows.append(row)
-    if not rows:
-        raise ValueError(f"{path}: no goals below the header")
-    table = np.asarray(rows, dtype=np.float64)
-    goals = table[:, [names.index(n) for n in GOAL_COLUMNS]]
-    starts = table[:, [names.index(n) for n in START_COLUMNS]] if has_start else None
-    return goals, starts

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._writer import RESULT_COLUMNS, atomic_write_text, parse_row
+from ._atomic import atomic_write_text
+from ._writer import RESULT_COLUMNS, parse_row
 
 SHARD_COLUMNS = ("row", "shard", "n_goals", *RESULT_COLUMNS)
 
