@@ -86,7 +86,7 @@ def test_workers_limit_xla_threads(client):
     assert len(flags) == 2 and all("intra_op_parallelism_threads=1" in f for f in flags.values())
 
 
-def _faulty(marker, body, goals, starts, options, fields):
+def _faulty(marker, body, goals, starts, options, fields, report):
     """Shard 4..7 SIGKILLs its worker the first time; shard 8..11 raises every time."""
     first = float(goals[0, 0])
     if first == _goals()[4, 0] and not Path(marker).exists():
@@ -94,7 +94,7 @@ def _faulty(marker, body, goals, starts, options, fields):
         os.kill(os.getpid(), signal.SIGKILL)
     if first == _goals()[8, 0]:
         raise RuntimeError("a shard that always fails")
-    return _tasks.plan_shard(body, goals, starts, options, fields)
+    return _tasks.plan_shard(body, goals, starts, options, fields, report)
 
 
 def test_killed_worker_and_failing_shard(client, triangle, goals, reference, tmp_path):

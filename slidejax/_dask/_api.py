@@ -59,6 +59,28 @@ def prepare(body, goals, starts):
     return goals, starts, host, batched
 
 
+def prepare_source(body, goals, starts):
+    """(a goal source, body with numpy leaves, batched?): `goals` a `GoalSource` (then
+    `starts` None; read shard by shard) or arrays, checked as `plan_batch` does."""
+    from slidejax._batch._api import _host_body
+    from slidejax._cli._goal_files import ArrayGoals, GoalSource
+
+    if isinstance(goals, GoalSource):
+        if starts is not None:
+            raise ValueError("give the starts in the goal source, not beside it")
+        return (goals, *_host_body(body, goals.n))
+    goals, starts, host, batched = prepare(body, goals, starts)
+    return ArrayGoals(goals, starts), host, batched
+
+
+def warm_workers(client, source, host, batched: bool, start: int, stop: int, options: dict):
+    """Warm every worker (`_runner.warm_workers`) on the first goals of rows start..stop-1."""
+    w = slice(start, start + warm_goals(stop - start, options).stop)
+    goals, starts = source.read(w.start, w.stop)
+    warm_body = _tasks.host_rows(host, w.start, w.stop) if batched else host
+    _runner.warm_workers(client, warm_body, goals, starts, options)
+
+
 def warm_goals(n: int, options: dict) -> slice:
     """The goals that warm a worker: enough for the waves' executables (8 chunks)."""
     from slidejax._batch._api import CHUNK
@@ -89,6 +111,7 @@ def plan_batch(body, goals, starts=None, *, client=None, shard_size: int | None 
     """
     import jax
 
+    from slidejax._cli._goal_files import ArrayGoals
     from slidejax._plan._schema import PLAN_FIELDS, Plan, unsolved_fields
 
     goals, starts, host, batched = prepare(body, goals, starts)
@@ -110,11 +133,10 @@ def plan_batch(body, goals, starts=None, *, client=None, shard_size: int | None 
 
         return sj.plan_batch(host, goals, starts, **options)
     with _cluster.connect(client=client) as c:
-        w = warm_goals(n, options)
-        warm_body = _tasks.host_rows(host, w.start, w.stop) if batched else host
-        _runner.warm_workers(c, warm_body, goals[w], starts[w], options)
+        source = ArrayGoals(goals, starts)
+        warm_workers(c, source, host, batched, 0, n, options)
         ranges = _tasks.shard_ranges([(0, n)], shard_size_for(shard_size, n, c))
-        failures = _runner.run_shards(c, host, goals, starts, ranges, options, store, batched=batched)
+        failures = _runner.run_shards(c, host, source, ranges, options, store, batched=batched)
     if failures:
         if fields:  # the failed rows as never solved: NaN, status NONFINITE
             history, iterates = fields["history"].shape, fields["iterates"].shape

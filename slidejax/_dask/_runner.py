@@ -73,8 +73,7 @@ def warm_workers(client, body, goals, starts, options: dict) -> dict:
 def run_shards(
     client,
     body,
-    goals,
-    starts,
+    source,
     ranges,
     options: dict,
     on_result: Callable,
@@ -83,17 +82,24 @@ def run_shards(
     window: int | None = None,
     fields: tuple | None = None,
     task: Callable = _tasks.plan_shard,
+    on_goals: Callable | None = None,
 ) -> list[ShardFailure]:
-    """Plan rows `ranges` (a list of [start, stop)) of `goals`/`starts` on `client`'s cluster.
+    """Plan rows `ranges` (a list of [start, stop)) of the goal source `source`
+    (`_cli._goal_files`) on `client`'s cluster.
 
     `on_result(start, stop, fields)` is called once per finished shard, in completion
     order, with the `Plan`'s fields as numpy arrays (only `fields`, names, when given). At
-    most `window` shards (default: two per worker thread, plus two) are in flight, so the
-    caller's memory holds a few shards whatever the number of goals. `batched`: `body`
-    carries a leading axis N (one body per goal) and travels sliced with each shard;
-    otherwise it is sent to every worker once.
+    most `window` shards (default: two per worker thread, plus two) are in flight, and a
+    shard's goals are read from `source` only when it is submitted, so the caller's memory
+    holds a few shards whatever the number of goals. `batched`: `body` carries a leading axis
+    N (one body per goal) and travels sliced with each shard; otherwise it is sent to every
+    worker once. `on_goals(increment)`: the goals finished across the cluster, as the
+    workers report them chunk by chunk (`_progress`); negative when a failed shard's are
+    taken back.
     """
     import distributed
+
+    import slidejax._dask._progress as _progress
 
     if not ranges:
         return []
@@ -101,6 +107,7 @@ def run_shards(
     window = 2 * max(1, slots) + 2 if window is None else window
     shared = None if batched else client.scatter(body, broadcast=True, hash=False)
     run = uuid.uuid4().hex[:8]
+    progress = None if on_goals is None else _progress.Progress(client, on_goals)
     pending = iter(ranges)
     where = {}
     done = distributed.as_completed()
@@ -108,9 +115,12 @@ def run_shards(
     def submit():
         for a, b in pending:
             shard_body = _tasks.host_rows(body, a, b) if batched else shared
-            key = f"{_tasks.shard_name(a, b)}-{run}"
-            args = (shard_body, goals[a:b], starts[a:b], options, fields)
-            f = client.submit(task, *args, key=key, retries=RETRIES)
+            name = _tasks.shard_name(a, b)
+            report = None if progress is None else progress.report(name)
+            goals, starts = source.read(a, b)
+            f = client.submit(
+                task, shard_body, goals, starts, options, fields, report, key=f"{name}-{run}", retries=RETRIES
+            )
             where[f.key] = (a, b)
             done.add(f)
             return
@@ -118,14 +128,23 @@ def run_shards(
     for _ in range(window):
         submit()
     failures = []
-    for f in done:
-        a, b = where.pop(f.key)
-        if f.status == "finished":
-            on_result(a, b, f.result())
-        else:
-            failures.append(ShardFailure(_tasks.shard_name(a, b), a, b, _error_text(f)))
-        f.release()
-        submit()
+    try:
+        for f in done:
+            a, b = where.pop(f.key)
+            name = _tasks.shard_name(a, b)
+            if f.status == "finished":
+                on_result(a, b, f.result())
+                if progress is not None:
+                    progress.delivered(name, b - a)
+            else:
+                failures.append(ShardFailure(name, a, b, _error_text(f)))
+                if progress is not None:
+                    progress.failed(name)
+            f.release()
+            submit()
+    finally:
+        if progress is not None:
+            progress.close()
     return failures
 
 

@@ -33,24 +33,25 @@ def host_rows(tree, start: int, stop: int):
     return jax.tree_util.tree_map(lambda x: x[start:stop] if eqx.is_array(x) else x, tree)
 
 
-def plan_shard(body, goals, starts, options: dict, fields=None) -> dict:
+def plan_shard(body, goals, starts, options: dict, fields=None, report=None) -> dict:
     """Plan one shard on this worker: the `Plan`'s fields as numpy arrays, in row order;
     only `fields` (names) when given, so that a file form moves its columns, not the
     iterates and histories (about 20 times as many numbers).
 
     `options` are `slidejax.plan_batch`'s keyword arguments; `threads` defaults to 1: a
     worker runs one shard per thread of its own (`--nthreads`), so a shard needs no more.
+    `report`: where the finished rows are reported chunk by chunk (`_progress.reporter`).
     """
     import slidejax as sj
+    import slidejax._dask._progress as _progress
     from slidejax._plan._schema import PLAN_FIELDS
 
     options = dict(options)
     if options.get("threads") is None:
         options["threads"] = 1
-    plan = sj.plan_batch(body, goals, starts, **options)
-    return {
-        name: None if getattr(plan, name) is None else np.asarray(getattr(plan, name)) for name in PLAN_FIELDS
-    }
+    plan = sj.plan_batch(body, goals, starts, on_chunk=_progress.reporter(report, len(goals)), **options)
+    names = PLAN_FIELDS if fields is None else fields
+    return {name: None if getattr(plan, name) is None else np.asarray(getattr(plan, name)) for name in names}
 
 
 _WARMED: set = set()  # (body identity, options) this worker process has planned already

@@ -1,10 +1,12 @@
 """The file-to-file form: a Dask batch written through the CLI's verified, resumable part
 writer (`slidejax._cli._writer.ResultWriter`), one part file per shard.
 
-This is the form for N too large to hold: a shard's rows are written as soon as it
-finishes and then dropped, and at most a few shards are in flight (`_runner.run_shards`),
-so the client holds the goals and a few shards' results whatever N is, and each worker a
-shard. A resumed run plans only the rows that have no verified part yet.
+This is the form for N too large to hold. The goals stay in their file: a shard's goals are
+read when it is submitted (`_cli._goal_files`, a memory map or a CSV's row offsets), its
+rows are written as soon as it finishes and then dropped, and at most a few shards are in
+flight (`_runner.run_shards`), so the client holds a few shards whatever N is, and each
+worker a shard. A resumed run checks each saved part against its goals, a part at a time,
+and plans only the rows that have no verified part yet.
 """
 
 from __future__ import annotations
@@ -36,42 +38,51 @@ def plan_into(
     prefix: Callable | None = None,
     on_rows: Callable | None = None,
     task: Callable = _tasks.plan_shard,
+    window: int | None = None,
 ) -> list:
     """Plan the rows `writer` misses on `client`'s cluster and save each shard as a part.
 
     **Arguments:**
-    - `writer`: a `ResultWriter` over `goals` (its `missing()` ranges are planned).
-    - `body`, `goals`, `starts`, `options`: as for `slidejax.dask.plan_batch` (checked there).
+    - `writer`: a `ResultWriter` over the same goals (its `missing()` ranges are planned).
+    - `body`, `options`: as for `slidejax.dask.plan_batch` (checked there).
+    - `goals`, `starts`: arrays as for `slidejax.dask.plan_batch`, or a `GoalSource`
+      (`_cli._goal_files`, with `starts` None), read a shard at a time.
     - `prefix(start, stop)`: the cells in front of each row (a shard's `row,shard,n_goals`).
-    - `on_rows(n)`: called after each saved shard with its number of rows (a progress bar).
+    - `on_rows(n)`: called with each increment of the goals finished across the cluster, as
+      the workers report them (a progress bar; negative when a failed shard's are taken back).
     - `task`: what a worker runs per shard (`_tasks.plan_shard`; tests wrap it to fail).
+    - `window`: the most shards in flight (`_runner.run_shards`).
 
     **Returns:** the `ShardFailure`s of the shards that failed for good (their rows stay
     missing from `writer`; the other shards are saved).
     """
-    goals, starts, host, batched = _api.prepare(body, goals, starts)
+    source, host, batched = _api.prepare_source(body, goals, starts)
     shard_size, options = _api.check_shard_size(shard_size), _api.check_options(options)
 
     def save(a, b, fields):
         rows = _writer.result_rows(
-            goals[a:b], SimpleNamespace(**fields), None if prefix is None else prefix(a, b)
+            source.read(a, b)[0], SimpleNamespace(**fields), None if prefix is None else prefix(a, b)
         )
         writer.write(a, rows)
-        if on_rows is not None:
-            on_rows(b - a)
 
     missing = writer.missing()
     size = _api.shard_size_for(shard_size, sum(stop - lo for lo, stop in missing), client)
     ranges = _tasks.shard_ranges(missing, size)
     if not ranges:
         return []
-    a = ranges[0][0]
-    w = slice(a, a + _api.warm_goals(ranges[0][1] - a, options).stop)
-    _runner.warm_workers(
-        client, _tasks.host_rows(host, w.start, w.stop) if batched else host, goals[w], starts[w], options
-    )
+    _api.warm_workers(client, source, host, batched, *ranges[0], options)
     return _runner.run_shards(
-        client, host, goals, starts, ranges, options, save, batched=batched, fields=COLUMNS, task=task
+        client,
+        host,
+        source,
+        ranges,
+        options,
+        save,
+        batched=batched,
+        fields=COLUMNS,
+        task=task,
+        on_goals=on_rows,
+        window=window,
     )
 
 
@@ -92,18 +103,21 @@ def plan_file(
     **Arguments:**
     - `body`: a `Body`, or a body file / built-in name as `slidejax batch --body` takes.
     - `goals`: a goal file (CSV with header X,Y,theta and optionally X0,Y0,theta0, or
-      .npy (N, 3)) or an (N, 3) array; `starts`: for an array of goals, as for `plan_batch`.
+      .npy (N, 3)), read a shard at a time, or an (N, 3) array; `starts`: for an array
+      of goals, as for `plan_batch`.
     - `out`: the results CSV (the columns of `slidejax batch`), in input order. Parts
       are kept in `<out>.parts/` until every row is done.
     - `client`, `shard_size`, `plan_batch_options`: as for `slidejax.dask.plan_batch`.
     - `resume`: continue an interrupted run with the same inputs (verified parts are kept).
-    - `progress`: a tqdm bar of the goals saved, across the cluster.
+    - `progress`: a tqdm bar of the goals finished across the cluster.
 
     **Returns:** the path of the CSV. Raises `ShardsFailed` when shards keep failing: the
     other shards' rows are saved, and the same call with `resume=True` plans only the rest.
+    The client's memory holds a few shards of goals and rows, whatever the file's length.
     """
     from slidejax._body._body import Body
     from slidejax._cli import _io
+    from slidejax._cli._goal_files import GoalSource, open_goals
 
     if isinstance(body, Body):
         body_key = _writer.fingerprint(*_host_leaves(body))
@@ -113,24 +127,28 @@ def plan_file(
     if isinstance(goals, (str, bytes)) or hasattr(goals, "__fspath__"):
         if starts is not None:
             raise ValueError("give starts in the goal file (columns X0,Y0,theta0), not beside a goal file")
-        goals, starts = _io.read_goals(goals)
-    goals, starts, _, _ = _api.prepare(body, goals, starts)
+        goals = open_goals(goals)
+    source, _, _ = _api.prepare_source(body, goals, starts)
+    assert isinstance(source, GoalSource)
     key = _writer.fingerprint(
-        goals, starts, body_key, sorted((k, repr(v)) for k, v in plan_batch_options.items())
+        source.column("goals"),
+        source.column("starts", zeros=True),
+        body_key,
+        sorted((k, repr(v)) for k, v in plan_batch_options.items()),
     )
-    writer = _writer.ResultWriter(out, goals, key, resume=resume)
+    writer = _writer.ResultWriter(out, source, key, resume=resume)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(goals), initial=writer.n_done, unit="goal", desc="slidejax.dask")
+        bar = tqdm(total=source.n, initial=writer.n_done, unit="goal", desc="slidejax.dask")
     try:
         with _cluster.connect(client=client) as c:
             failures = plan_into(
                 writer,
                 body,
-                goals,
-                starts,
+                source,
+                None,
                 plan_batch_options,
                 client=c,
                 shard_size=shard_size,
