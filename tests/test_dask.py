@@ -1,16 +1,21 @@
 """slidejax.dask on a LocalCluster of 2 worker processes (1 thread each): the same rows as the
-in-process `plan_batch`, a worker SIGKILLed mid-run, a shard that keeps failing, the CLI.
+in-process `plan_batch`, a worker SIGKILLed mid-run, a shard that keeps failing, the file
+form's bounded memory and progress, the CLI on that cluster and on `--dask local`.
 
 Cheap by design: 16 goals of the triangle in shards of 4. The first worker compiles and
 keeps its executables in the session's slidejax cache; the second worker, the restarted
-one and this process load them.
+one, this process and the workers of `--dask local` load them.
 """
 
 import functools
 import os
 import signal
 import sys
+import threading
+import time
+import weakref
 from pathlib import Path
+from types import SimpleNamespace
 
 import cloudpickle
 import distributed
@@ -21,10 +26,12 @@ from conftest import TRIANGLE
 import slidejax as sj
 import slidejax._dask._api as _api
 import slidejax._dask._cluster as _cluster
+import slidejax._dask._progress as _progress
 import slidejax._dask._tasks as _tasks
 import slidejax._dask._to_file as _to_file
 import slidejax.dask as sjd
 from slidejax._cli import main
+from slidejax._cli._goal_files import ArrayGoals, GoalSource
 from slidejax._cli._writer import ResultWriter, read_results
 
 # The tasks below are defined here, a module the workers cannot import: send them by value.
@@ -132,28 +139,119 @@ def test_killed_worker_and_failing_shard(client, triangle, goals, reference, tmp
     _same_rows(got, reference, np.arange(N))
 
 
-def test_cli_batch_on_a_running_cluster(client, reference, goals, tmp_path, capsys):
+def _cli_batch(tmp_path, goals, dask: str):
+    """`slidejax batch` of `goals` on the triangle (written as a body file) with `--dask`;
+    its exit code and the rows of its CSV."""
     np.save(tmp_path / "goals.npy", goals)
     body = tmp_path / "triangle.toml"
     body.write_text(
         f"vertices = {[[float(x) for x in v] for v in TRIANGLE]}\ndensity = 200.0\nmu = 0.5\ng = 9.8\n"
     )
-    argv = [
-        "batch",
-        "--body",
-        str(body),
-        "--goals",
-        str(tmp_path / "goals.npy"),
+    argv = ["batch", "--body", str(body), "--goals", str(tmp_path / "goals.npy")]
+    argv += [
         "--out",
         str(tmp_path / "p.csv"),
+        "--chunk-size",
+        str(CHUNK),
+        "--shard-size",
+        str(SHARD),
+        "--dask",
+        dask,
     ]
-    argv += ["--chunk-size", str(CHUNK), "--shard-size", str(SHARD), "--dask", client.scheduler.address]
-    assert main(argv) == 0
+    code = main(argv)
     table = read_results(tmp_path / "p.csv")
     got = dict(status=np.array([sj.PlanStatus[s] for s in table["status"]]), residual=table["residual"])
     got["velocity"] = np.stack([table["vx"], table["vy"], table["w"]], 1)
+    return code, got
+
+
+def test_cli_batch_on_a_running_cluster(client, reference, goals, tmp_path, capsys):
+    code, got = _cli_batch(tmp_path, goals, client.scheduler.address)
+    assert code == 0
     _same_rows(got, reference, np.arange(N))
     assert "16 CONVERGED" in capsys.readouterr().out
+
+
+def test_cli_batch_dask_local(client, reference, goals, tmp_path, capsys):
+    """`--dask local`: an embedded cluster, whose workers load the executables that the
+    fixture's workers left in the session's cache (same body, shapes and options)."""
+    code, got = _cli_batch(tmp_path, goals[: 2 * SHARD], "local")
+    assert code == 0
+    _same_rows(got, reference, np.arange(2 * SHARD))
+    out, err = capsys.readouterr()
+    assert f"{2 * SHARD} CONVERGED" in out and f"{2 * SHARD}/{2 * SHARD}" in err  # the progress bar
+
+
+class _Counted(GoalSource):
+    """Goals in memory, handed out as fresh copies whose number alive is counted (weakrefs)."""
+
+    def __init__(self, goals):
+        self.inner, self.n, self.has_starts = ArrayGoals(goals), len(goals), False
+        self.alive, self.most, self.reads, self.lock = 0, 0, [], threading.Lock()
+
+    def read(self, start, stop):
+        block = self.inner.read(start, stop)[0].copy()
+        with self.lock:
+            self.alive += 1
+            self.most, self.reads = max(self.most, self.alive), self.reads + [(start, stop)]
+        weakref.finalize(block, self._dropped)
+        return block, None
+
+    def _dropped(self):
+        with self.lock:
+            self.alive -= 1
+
+
+def _stub(body, goals, starts, options, fields, report):
+    """No planning: reports half the shard done, waits, then returns made-up columns that
+    name the goals (vx = X, ...), so that the rows can be traced."""
+    n = len(goals)
+    _progress.reporter(report, n)(0, SimpleNamespace(status=np.zeros(n // 2)))
+    time.sleep(0.3)
+    zeros, counts = np.zeros(n), np.ones(n, int)
+    columns = dict(velocity=goals.copy(), stop_time=zeros + 1, converged=zeros == 0, residual=zeros)
+    return columns | dict(iterations=counts, ode_solves=counts, status=counts * int(sj.PlanStatus.CONVERGED))
+
+
+def test_file_form_holds_a_window_of_shards(client, triangle, tmp_path):
+    """64 goals in shards of 4 with at most 3 in flight: the client never holds more than
+    the window's goals (plus the shard being saved); the progress counts every goal once,
+    as the workers report it (mid-shard increments); every row is saved once, in order."""
+    many = np.random.default_rng(5).normal(size=(64, 3))
+    source, seen = _Counted(many), []
+    writer = ResultWriter(tmp_path / "m.csv", source, "key")
+    options = dict(client=client, shard_size=SHARD, window=3, on_rows=seen.append, task=_stub)
+    failures = _to_file.plan_into(writer, triangle, source, None, OPTIONS, **options)
+    assert failures == [] and source.most <= 3 + 1
+    assert max(b - a for a, b in source.reads) <= SHARD  # never more than a shard at once
+    assert sum(seen) == len(many) and np.all(np.cumsum(seen) <= len(many)) and min(seen) < SHARD
+    table = read_results(writer.finish())
+    assert source.most <= 3 + 1  # finishing checks the parts against their goals one by one
+    for k, name in enumerate(("X", "Y", "theta")):
+        assert np.array_equal(table[name], many[:, k])
+    assert np.array_equal(table["vx"], table["X"]) and np.array_equal(table["w"], table["theta"])
+
+
+def test_progress_counts_each_goal_once():
+    class Topics:  # what the progress reads of a client
+        def subscribe_topic(self, topic, handler):
+            self.handler = handler
+
+        def unsubscribe_topic(self, topic):
+            self.handler = None
+
+    seen, topics = [], Topics()
+    p = _progress.Progress(topics, seen.append)
+    topics.handler((0.0, ["a", 4]))
+    p.reached("a", 2)  # a rerun of shard a reports from 0 again: nothing new
+    p.delivered("a", 8)
+    topics.handler((1.0, ["a", 6]))  # an event that arrives after the result
+    p.reached("b", 3)
+    p.failed("b")  # b failed for good: its goals are taken back ...
+    p.reached("b", 5)  # ... and its late reports ignored
+    assert seen == [4, 4, 3, -3]
+    p.close()
+    assert topics.handler is None
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,8 @@ shards are delivered as usual.
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
 import uuid
 from collections.abc import Callable
@@ -125,10 +127,12 @@ def run_shards(
             done.add(f)
             return
 
-    for _ in range(window):
-        submit()
     failures = []
-    try:
+    with _unlogged(client), contextlib.ExitStack() as stack:
+        if progress is not None:
+            stack.callback(progress.close)
+        for _ in range(window):
+            submit()
         for f in done:
             a, b = where.pop(f.key)
             name = _tasks.shard_name(a, b)
@@ -142,10 +146,24 @@ def run_shards(
                     progress.failed(name)
             f.release()
             submit()
-    finally:
-        if progress is not None:
-            progress.close()
     return failures
+
+
+@contextlib.contextmanager
+def _unlogged(client):
+    """The client's stream to the scheduler keeps its last 1,000 messages under 1 MB for
+    debugging (`distributed.admin.low-level-log-length`), and a submitted shard's message
+    holds its goals: without this, the client would hold ~1,000 shards' goals, not a window."""
+    stream = getattr(client, "scheduler_comm", None)
+    log = getattr(stream, "recent_message_log", None)
+    if stream is None or log is None:
+        yield
+        return
+    stream.recent_message_log = collections.deque(maxlen=0)
+    try:
+        yield
+    finally:
+        stream.recent_message_log = log
 
 
 def _error_text(future) -> str:
