@@ -117,6 +117,7 @@ nav:
   - Benchmark results:
       - results/batch_throughput.md
       - results/dask_scaling.md
+      - results/dask_client_memory.md
       - results/landing_check.md
       - results/cli_latency.md
       - results/friction_accuracy.md

@@ -172,9 +172,11 @@ def test_cli_batch_on_a_running_cluster(client, reference, goals, tmp_path, caps
     assert "16 CONVERGED" in capsys.readouterr().out
 
 
-def test_cli_batch_dask_local(client, reference, goals, tmp_path, capsys):
-    """`--dask local`: an embedded cluster, whose workers load the executables that the
-    fixture's workers left in the session's cache (same body, shapes and options)."""
+def test_cli_batch_dask_local(client, reference, goals, tmp_path, capsys, monkeypatch):
+    """`--dask local`: an embedded cluster, whose worker loads the executables that the
+    fixture's workers left in the session's cache (same body, shapes and options). One
+    worker process, as on a 1-core machine: each costs a start of Python, JAX and slidejax."""
+    monkeypatch.setattr(_cluster, "_cores", lambda: 1)
     code, got = _cli_batch(tmp_path, goals[: 2 * SHARD], "local")
     assert code == 0
     _same_rows(got, reference, np.arange(2 * SHARD))

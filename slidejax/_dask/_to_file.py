@@ -117,7 +117,7 @@ def plan_file(
     """
     from slidejax._body._body import Body
     from slidejax._cli import _io
-    from slidejax._cli._goal_files import GoalSource, open_goals
+    from slidejax._cli._goal_files import open_goals
 
     if isinstance(body, Body):
         body_key = _writer.fingerprint(*_host_leaves(body))
@@ -129,7 +129,6 @@ def plan_file(
             raise ValueError("give starts in the goal file (columns X0,Y0,theta0), not beside a goal file")
         goals = open_goals(goals)
     source, _, _ = _api.prepare_source(body, goals, starts)
-    assert isinstance(source, GoalSource)
     key = _writer.fingerprint(
         source.column("goals"),
         source.column("starts", zeros=True),
