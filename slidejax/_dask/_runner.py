@@ -120,6 +120,7 @@ def run_shards(
             name = _tasks.shard_name(a, b)
             report = None if progress is None else progress.report(name)
             goals, starts = source.read(a, b)
+            quiet()
             f = client.submit(
                 task, shard_body, goals, starts, options, fields, report, key=f"{name}-{run}", retries=RETRIES
             )
@@ -128,7 +129,7 @@ def run_shards(
             return
 
     failures = []
-    with _unlogged(client), contextlib.ExitStack() as stack:
+    with _unlogged(client) as quiet, contextlib.ExitStack() as stack:
         if progress is not None:
             stack.callback(progress.close)
         for _ in range(window):
@@ -151,19 +152,31 @@ def run_shards(
 
 @contextlib.contextmanager
 def _unlogged(client):
-    """The client's stream to the scheduler keeps its last 1,000 messages under 1 MB for
-    debugging (`distributed.admin.low-level-log-length`), and a submitted shard's message
-    holds its goals: without this, the client would hold ~1,000 shards' goals, not a window."""
-    stream = getattr(client, "scheduler_comm", None)
-    log = getattr(stream, "recent_message_log", None)
-    if stream is None or log is None:
-        yield
-        return
-    stream.recent_message_log = collections.deque(maxlen=0)
+    """Quiet the streams that would keep every shard's goals: Dask's batched streams keep
+    their last 1,000 messages under 1 MB for debugging (`distributed.admin.low-level-log-length`),
+    and a shard's messages hold its goals. Yields `quiet()`, called before each submission: it
+    empties the log of the client's stream to the scheduler and, for a scheduler in this
+    process (an embedded cluster's), of its streams to the workers, a restarted worker's
+    included. The logs are put back afterwards."""
+    saved = {}
+
+    def quiet():
+        scheduler = getattr(getattr(client, "cluster", None), "scheduler", None)
+        streams = [
+            getattr(client, "scheduler_comm", None),
+            *list(getattr(scheduler, "stream_comms", {}).values()),
+        ]
+        for stream in streams:
+            log = getattr(stream, "recent_message_log", None)
+            if stream is not None and log is not None and log.maxlen != 0:
+                saved.setdefault(id(stream), (stream, log))
+                stream.recent_message_log = collections.deque(maxlen=0)
+
     try:
-        yield
+        yield quiet
     finally:
-        stream.recent_message_log = log
+        for stream, log in saved.values():
+            stream.recent_message_log = log
 
 
 def _error_text(future) -> str:
