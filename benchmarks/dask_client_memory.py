@@ -2,7 +2,7 @@
 process's heap (tracemalloc) and of its resident memory while `slidejax.dask`'s file form
 plans a .npy goal file into a results CSV.
 
-    python benchmarks/dask_client_memory.py [--goals 20000,200000] [--shard 1000]
+    python benchmarks/dask_client_memory.py [--goals 20000,200000] [--shard 1000] [--forms file,memory]
 
 Only the client is measured, so the workers run a stub in place of `plan_batch` (made-up
 columns that name their goals, progress reported half-way as the real task does): the
@@ -112,6 +112,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--goals", default="20000,200000")
     ap.add_argument("--shard", type=int, default=1000)
+    ap.add_argument("--forms", default="file,memory", help="file: goals read from the file; memory: held")
     args = ap.parse_args()
     sizes = [int(s) for s in args.goals.split(",")]
     body = sj.load_body(Path(sj.__file__).parent / "examples" / "triangle.toml")
@@ -121,7 +122,7 @@ def main():
     client = distributed.Client(cluster)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for in_memory in (False, True):
+        for in_memory in [form == "memory" for form in args.forms.split(",")]:
             for n in sizes:
                 path = Path(tmp) / f"goals{n}.npy"
                 np.save(path, np.random.default_rng(n).normal(size=(n, 3)))
