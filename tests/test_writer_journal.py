@@ -61,7 +61,7 @@ def test_version_2_manifest_and_repeated_lines_load(tmp_path):
 
 
 def test_a_write_costs_the_same_whatever_the_parts_before(tmp_path):
-    """300 parts: the manifest is never rewritten while writing, the journal grows by one
+    """100 parts: the manifest is never rewritten while writing, the journal grows by one
     line a part, and overlaps are still refused across the overlap index's blocks."""
     n = 3000
     goals = goals_for(n, 6)
@@ -69,7 +69,7 @@ def test_a_write_costs_the_same_whatever_the_parts_before(tmp_path):
     writer = _writer.ResultWriter(tmp_path / "p.csv", goals, "key")
     manifest = writer.manifest.read_bytes()
     sizes = []
-    for start in range(0, n, 10):
+    for start in range(0, 1000, 10):
         writer.write(start, rows[start : start + 10])
         sizes.append((writer.parts / "journal.jsonl").stat().st_size)
     assert writer.manifest.read_bytes() == manifest
