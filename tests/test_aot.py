@@ -63,3 +63,18 @@ def test_compile_options_key_the_executable_and_an_unknown_one_falls_back(monkey
 
     out = _aot.compiled("test-opts", make, (x,), ("y",))(x)
     np.testing.assert_allclose(np.asarray(out["y"]), np.sin(x) * np.exp(x), rtol=1e-15)
+
+
+def test_source_hash_covers_every_module_of_the_package():
+    """An edit anywhere in slidejax (the friction, say) must change every key, not only an edit
+    of `_compiled/`: the hash is over all of the package's source files."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(sj.__file__).parent
+    files = sorted(root.rglob("*.py"))
+    assert root / "_friction" / "_centred.py" in files
+    h = hashlib.sha256()
+    for path in files:
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    assert _aot.source_hash() == h.hexdigest()

@@ -118,7 +118,7 @@ def describe(x) -> str:
 @functools.cache
 def source_hash() -> str:
     """A hash of slidejax's source files: any edit of the package makes new keys."""
-    root = Path(__file__).parent
+    root = Path(__file__).parent.parent  # the package, not only this sub-package
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
