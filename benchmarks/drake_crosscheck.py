@@ -19,7 +19,7 @@ Writes <out>/drake_crosscheck.{json,md} (default benchmarks/results), after ever
 height, so that a partial run is reported.
 
     python benchmarks/drake_crosscheck.py [--quick] [--bodies rectangle,disk] [--heights 0,5,10]
-        [--launches 20] [--plans 2] [--out DIR]
+        [--launches 20] [--plans 2] [--out DIR] [--merge]
 """
 
 from __future__ import annotations
@@ -96,7 +96,13 @@ def cell(name: str, h_mm: float, n_launch: int, n_plans: int, largest: bool) -> 
         pose, t_stop = model.launch(v, t_max=2.0)
         drake_s = time.perf_counter() - t0
         row = dict(
-            kind=kind, velocity=v.tolist(), drake_pose=pose.tolist(), drake_stop=t_stop, drake_s=drake_s
+            kind=kind,
+            velocity=v.tolist(),
+            drake_pose=pose.tolist(),
+            drake_stop=t_stop,
+            drake_s=drake_s,
+            drake_slowest_ms=model.slowest,  # (simulated t, wall s per simulated ms)
+            drake_creep_s=model.creep_s,
         )
         for label, body in (("with", thick), ("planar", planar)):
             tr = sj.simulate(body, v)
@@ -158,6 +164,11 @@ def write(results: dict, out: Path):
         "",
         f"Run: `{results['command']}`. Drake settings: {results['settings']}.",
         "",
+        *[
+            f"- earlier run at {r['commit']}, {r['date']}: `{r['command']}`; `{r['uptime']}`"
+            for r in results.get("runs", [])[:-1]
+        ],
+        *([""] if len(results.get("runs", [])) > 1 else []),
         "Largest differences from Drake over each cell's launches: final position (mm), angle (mrad), "
         "stop time (ms), slidejax with `com_height` and planar (com_height 0).",
         "",
@@ -165,7 +176,9 @@ def write(results: dict, out: Path):
         "| planar: mm | mrad | ms | planar / with (mm) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for c in results["cells"]:
+    order = {name: k for k, name in enumerate(BODIES)}
+    cells = sorted(results["cells"], key=lambda c: (order.get(c["body"], len(order)), c["com_height_mm"]))
+    for c in cells:
         s = summary(c)
         w, p = s["with"], s["planar"]
         ratio = p["mm"] / w["mm"] if w["mm"] > 0 else math.inf
@@ -174,7 +187,7 @@ def write(results: dict, out: Path):
             f"| {w['mm']:.3f} | {w['mrad']:.2f} | {w['ms']:.3f} "
             f"| {p['mm']:.3f} | {p['mrad']:.2f} | {p['ms']:.3f} | {ratio:.1f} |"
         )
-    plans = [(c["body"], c["com_height_mm"], p) for c in results["cells"] for p in c["plans"]]
+    plans = [(c["body"], c["com_height_mm"], p) for c in cells for p in c["plans"]]
     if plans:
         lines += [
             "",
@@ -202,6 +215,11 @@ def main(argv=None):
     ap.add_argument("--launches", type=int, default=20)
     ap.add_argument("--plans", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep the cells already in <out>/drake_crosscheck.json (a cell run again replaces its old one)",
+    )
     a = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     import drake_model as dm
@@ -218,11 +236,25 @@ def main(argv=None):
         command="python benchmarks/drake_crosscheck.py " + " ".join(sys.argv[1:] if argv is None else argv),
         cells=[],
     )
+    old = Path(a.out) / "drake_crosscheck.json"
+    if a.merge and old.exists():
+        results = merged(json.loads(old.read_text()), results)
     for name in bodies:
         for h_mm in heights:
-            results["cells"].append(cell(name, h_mm, n_launch, n_plans, h_mm == max(heights)))
+            new = dict(cell(name, h_mm, n_launch, n_plans, h_mm == max(heights)), commit=results["commit"])
+            keep = [c for c in results["cells"] if (c["body"], c["com_height_mm"]) != (name, h_mm)]
+            results["cells"] = keep + [new]
             results["uptime_end"] = uptime()
             write(results, Path(a.out))
+
+
+def merged(old: dict, new: dict) -> dict:
+    """`new`'s header over `old`'s cells, each old cell tagged with the commit it was run at;
+    the runs (command, commit, date, load) listed one after the other."""
+    runs = old.get("runs") or [{k: old[k] for k in ("command", "commit", "date", "uptime")}]
+    cells = [dict(c, commit=c.get("commit", old["commit"])) for c in old["cells"]]
+    run = {k: new[k] for k in ("command", "commit", "date", "uptime")}
+    return dict(new, cells=cells, runs=[*runs, run])
 
 
 if __name__ == "__main__":

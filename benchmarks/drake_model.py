@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,11 @@ class DrakeSlide:
     settled: np.ndarray
     triangles: int
     radius_of_gyration: float
+    # the last launch's slowest stretch: (its simulated start, wall seconds per simulated ms),
+    # to find where a pathologically slow launch spends its time; creep_s: the wall seconds of
+    # its last 10 ms, the creep after the stop
+    slowest: tuple[float, float] = (0.0, 0.0)
+    creep_s: float = 0.0
 
     def launch(self, velocity, t_max: float, path: list | None = None):
         """Final pose (x, y, theta) and the stop time of one launch from rest at the origin;
@@ -112,10 +118,15 @@ class DrakeSlide:
         self.simulator.Initialize()
         dt = SETTINGS["time_step"]
         t, s_prev, t_stop = 0.0, self._speed(pctx), None
+        self.slowest = (0.0, 0.0)
         while t < t_max:
             # 1 ms chunks while fast, single steps near the stop to time it
             chunk = dt if s_prev < 5e-3 else 10 * dt
+            wall = time.perf_counter()
             self.simulator.AdvanceTo(t + chunk)
+            wall = (time.perf_counter() - wall) * 1e-3 / chunk  # per ms simulated
+            if wall > self.slowest[1]:
+                self.slowest = (t, wall)
             t += chunk
             s = self._speed(pctx)
             if path is not None:
@@ -124,7 +135,9 @@ class DrakeSlide:
                 t_stop = t - chunk * (STOP_SPEED - s) / (s_prev - s) if s_prev > s else t
                 break
             s_prev = s
+        wall = time.perf_counter()
         self.simulator.AdvanceTo(t + 0.01)  # the rest of the creep below the stop speed
+        self.creep_s = time.perf_counter() - wall
         return self._pose(pctx), (math.nan if t_stop is None else t_stop)
 
     def _pose(self, pctx) -> np.ndarray:
