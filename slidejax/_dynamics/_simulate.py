@@ -10,17 +10,21 @@ from __future__ import annotations
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from .._frames import unrotate
 from .._friction import friction
-from .._friction._load_transfer import lift_margin, tilt
+from .._friction._load_transfer import lift_bound, lift_margin, tilt
 from .._status import SimulationStatus
 from ._stop_step import StopApproach
 
 STOP_SPEED = 1e-4
+# `lift_bound` above which the lift event skips the tilt: the bound is exact to the
+# friction's rounding (1e-12), so any positive floor would do; 0.01 leaves room.
+LIFT_BOUND_FLOOR = 0.01
 
 
 def accelerations(body, state: Float[Array, 6]) -> Float[Array, 3]:
@@ -49,9 +53,19 @@ def _lift_condition(t, y, args, **kwargs):
 
 
 def lift_margin_at(body, state) -> Float[Array, ""]:
-    """The least pressure factor 1 + k . r over the support at `state` (`_load_transfer`)."""
-    k, _, _ = tilt(body, unrotate(state[3:5], state[2]), state[5])
-    return lift_margin(body, k)
+    """The least pressure factor 1 + k . r over the support at `state` (`_load_transfer`);
+    or, when `lift_bound` shows that no motion lifts an edge, that bound (positive, so the
+    event never fires) without evaluating the friction: the tilt would cost the event a
+    full friction pass at every step."""
+    bound = lift_bound(body)
+
+    def exact():
+        k, _, _ = tilt(body, unrotate(state[3:5], state[2]), state[5])
+        return lift_margin(body, k)
+
+    # The bound depends on the body alone: under `plan_batch`'s vmap over goals the branch
+    # stays a branch (a body batched too evaluates both, as before).
+    return jax.lax.cond(bound > LIFT_BOUND_FLOOR, lambda: bound, exact)
 
 
 def _speed_of(y, args):

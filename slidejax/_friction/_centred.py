@@ -132,16 +132,7 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
 
     **Returns:** (G (2,), D).
     """
-    a = body.edges[:, 0, :] - c
-    d = body.edges[:, 1, :] - body.edges[:, 0, :]
-    length = safe_sqrt(jnp.sum(d**2, axis=-1))
-    l_safe = jnp.where(length > 0, length, 1.0)  # padded edges have no length and no density
-    t = d / l_safe[:, None]
-    n = jnp.stack([t[:, 1], -t[:, 0]], axis=-1)  # outward for counter-clockwise edges
-    x1 = jnp.sum(a * t, axis=-1)
-    h = jnp.sum(a * n, axis=-1)
-    x2 = x1 + length
-    low = jnp.abs(h) < _H_FLOOR * l_safe
+    t, n, x1, x2, h, low, l_safe = edge_frames(body, c)
     if body.density_fn is None:
         # Constant per region: the radial moments are 1/2 and 1/3 and only the along-edge sums
         # of each edge are needed, sum_j alpha_j, beta_j, gamma_j (see `_along_edge`).
@@ -160,6 +151,23 @@ def fan_integrals(body, c: Float[Array, 2], along: int, radial: int):
     g_int = jnp.sum(hm1 * alpha, axis=1) @ t + jnp.sum(hm1 * beta, axis=1) @ n
     d_int = jnp.sum(h[:, None] * m2 * gamma)
     return g_int, d_int
+
+
+def edge_frames(body, c: Float[Array, 2]):
+    """Each boundary edge seen from c: unit tangent t and outward normal n (E, 2), the ends
+    x1, x2 along t from the foot of c, the signed distance h of c from the edge's line, the
+    collapsing edges `low` and the lengths (1 for padded edges)."""
+    a = body.edges[:, 0, :] - c
+    d = body.edges[:, 1, :] - body.edges[:, 0, :]
+    length = safe_sqrt(jnp.sum(d**2, axis=-1))
+    l_safe = jnp.where(length > 0, length, 1.0)  # padded edges have no length and no density
+    t = d / l_safe[:, None]
+    n = jnp.stack([t[:, 1], -t[:, 0]], axis=-1)  # outward for counter-clockwise edges
+    x1 = jnp.sum(a * t, axis=-1)
+    h = jnp.sum(a * n, axis=-1)
+    x2 = x1 + length
+    low = jnp.abs(h) < _H_FLOOR * l_safe
+    return t, n, x1, x2, h, low, l_safe
 
 
 def _sinh_rule(x1, x2, h, low, along: int):

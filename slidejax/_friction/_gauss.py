@@ -56,8 +56,11 @@ class GaussQuadrature(AbstractFriction):
         return node_sum(body, vb, w)
 
 
-def node_sum(body, vb, w):
-    """Body-frame friction from the node cloud, eqs. (1)-(7); result already times -mu g."""
+def node_sum(body, vb, w, node_mass=None):
+    """Body-frame friction from the node cloud, eqs. (1)-(7); result already times -mu g.
+
+    `node_mass` (..., N), default the body's: other loads on the same nodes (the tilted
+    pressure's, `_load_transfer`), each row one force (..., 2) and torque (...)."""
     x, y = body.nodes[:, 0], body.nodes[:, 1]
     ux = vb[0] - w * y  # eq. (4) in the body frame
     uy = vb[1] + w * x  # eq. (5)
@@ -65,8 +68,8 @@ def node_sum(body, vb, w):
     if body.friction.node_smoothing:  # static; without smoothing its exponential is e^-inf = 0
         speed2 = smoothed_square(speed2, body.node_smoothing2 * w**2)
     inv = safe_rsqrt(speed2)  # eq. (7)
-    mw = body.node_mass * inv
-    fx, fy = jnp.sum(mw * ux), jnp.sum(mw * uy)
-    t = jnp.sum(mw * (x * uy - y * ux))  # eq. (6): r x v_i
+    mw = (body.node_mass if node_mass is None else node_mass) * inv
+    fx, fy = jnp.sum(mw * ux, axis=-1), jnp.sum(mw * uy, axis=-1)
+    t = jnp.sum(mw * (x * uy - y * ux), axis=-1)  # eq. (6): r x v_i
     k = -body.mu * body.g
-    return k * jnp.stack([fx, fy]), k * t
+    return k * jnp.stack([fx, fy], axis=-1), k * t

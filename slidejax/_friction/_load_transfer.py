@@ -20,17 +20,13 @@ a 2 x 2 system at every right-hand-side evaluation. Braking loads the front: mov
 +x, F0 points along -x, so k_x > 0 and the pressure rises ahead of the COM.
 
 The friction of rho x is that of a smooth density, so each strategy keeps its own rule:
-the centred rule fans a density function (exact for the linear factor on constant
-pieces), the node sums weigh their nodes. h = 0 gives k = 0 exactly, so F and T are the
-untilted ones to the bit.
+the centred rule fans it (in closed form for the linear factor on constant pieces), the
+node sums weigh their nodes; `_tilted` computes F0 and R in one pass over the shared
+geometry. h = 0 gives k = 0 exactly, so F and T are the untilted ones to the bit.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
-
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -38,6 +34,7 @@ from jaxtyping import Array, Float
 from ._centred import CentredRule
 from ._gauss import GaussQuadrature
 from ._supports import PointSupports
+from ._tilted import channel_friction
 
 # Strategies whose friction is a sum or rule over the pressure, so that a linear factor
 # on the density is a density they integrate (`EdgeIntegrals` is closed-form for constant
@@ -45,43 +42,11 @@ from ._supports import PointSupports
 TILTING = (CentredRule, GaussQuadrature, PointSupports)
 
 
-class _Linear(eqx.Module):
-    """rho(x, y) (r - com) . e: the density times the body-frame coordinate along e.
-
-    A static field of the weighted body (hashable); `e`, the COM and the user's density
-    parameters travel as `density_params`, so that the two directions vmap."""
-
-    base: Callable | None = eqx.field(static=True)  # the body's own density function
-    has_params: bool = eqx.field(static=True)
-
-    def __call__(self, x, y, params):
-        user, com, e = params
-        rho = (x - com[0]) * e[0] + (y - com[1]) * e[1]
-        if self.base is None:
-            return rho
-        return rho * (self.base(x, y, user) if self.has_params else self.base(x, y))
-
-
-def _weighted(body, e: Float[Array, 2]):
-    """The body with density rho (r . e): node masses and, for the centred rule, a density
-    function. The centred rule's near-field switch stays where the body's own density puts
-    it: the fan of a constant piece times a linear factor is exact out to `switch` radii."""
-    node_mass = body.node_mass * (body.nodes @ e)
-    friction = body.friction
-    if isinstance(friction, CentredRule) and body.density_fn is None:
-        friction = dataclasses.replace(friction, smooth_switch=friction.switch)
-    fn = _Linear(body.density_fn, body.density_params is not None)
-    params = (body.density_params, body.com, e)
-    return dataclasses.replace(
-        body, node_mass=node_mass, density_fn=fn, density_params=params, friction=friction
-    )
-
-
 def tilt_response(body, vb, w) -> tuple[Float[Array, "2 2"], Float[Array, " 2"]]:
     """Friction of the densities rho x and rho y (body frame): R (2, 2) with the force of
     rho x in column 0 and of rho y in column 1, and the torques (2,). Already times -mu g."""
-    forces, torques = jax.vmap(lambda e: body.friction.body_frame(_weighted(body, e), vb, w))(jnp.eye(2))
-    return forces.T, torques
+    forces, torques = channel_friction(body, vb, w)
+    return forces[1:].T, torques[1:]
 
 
 def second_moment(body) -> Float[Array, "2 2"]:
@@ -96,16 +61,41 @@ def tilt(body, vb, w):
 
     **Returns:** (k (2,), F (2,), T): F and T body-frame, as `AbstractFriction.body_frame`'s.
     """
-    f0, t0 = body.friction.body_frame(body, vb, w)
-    resp, t_resp = tilt_response(body, vb, w)
+    forces, torques = channel_friction(body, vb, w)  # one pass (`_tilted`)
+    f0, t0, resp, t_resp = forces[0], torques[0], forces[1:].T, torques[1:]
     h = body.com_height
-    k = jnp.linalg.solve(body.g * second_moment(body) + h * resp, -h * f0)
+    k = _solve2(body.g * second_moment(body) + h * resp, -h * f0)
     return k, f0 + resp @ k, t0 + t_resp @ k
+
+
+def _solve2(a: Float[Array, "2 2"], b: Float[Array, " 2"]) -> Float[Array, " 2"]:
+    """a^-1 b by Cramer's rule: at every right-hand side, where LAPACK's call (and its
+    pivoting) costs more than the arithmetic. a is g J + h R, J positive definite and h R
+    a small perturbation of it (mu h against the radius of gyration), far from singular."""
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return jnp.stack([a[1, 1] * b[0] - a[0, 1] * b[1], a[0, 0] * b[1] - a[1, 0] * b[0]]) / det
 
 
 def lift_margin(body, k: Float[Array, 2]) -> Float[Array, ""]:
     """min over the contact's corners of 1 + k . r: the pressure factor, linear, is least at
     a corner of the support; below 0 an edge lifts (the body tips or hops)."""
+    return jnp.min(1.0 + _corners(body) @ k)
+
+
+def lift_bound(body) -> Float[Array, ""]:
+    """A lower bound of `lift_margin` over every motion: 1 - h mu m max_corners |J^-1 r|.
+
+    The balance is g J k = -h F with F = F0 + R k the tilted friction, and while the pressure
+    is nowhere negative |F| <= mu int p dA = mu m g. So k . r = -(h / g) (J^-1 r) . F >=
+    -h mu m |J^-1 r| at each corner r, and where this bound is positive the margin cannot
+    reach 0 (it starts above the bound and would have to pass it). For the paper's triangle
+    at h = 10 mm and mu 0.5 it is about 0.7: no slide can lift an edge, whatever its speed.
+    """
+    corners = _corners(body)
+    reach = jnp.linalg.norm(jax.vmap(lambda r: _solve2(second_moment(body), r))(corners), axis=1)
+    return 1.0 - body.com_height * body.mu * body.mass * jnp.max(reach)
+
+
+def _corners(body):
     feet = isinstance(body.friction, PointSupports) or not body.outlines
-    corners = body.nodes if feet else jnp.concatenate(body.outlines)
-    return jnp.min(1.0 + corners @ k)
+    return body.nodes if feet else jnp.concatenate(body.outlines)
