@@ -126,6 +126,7 @@ nav:
       - results/grid_identification_15_trials.md
       - results/batch_gradients.md
       - results/drake_crosscheck.md
+      - results/load_transfer_throughput.md
   - API reference:
       - api/index.md
       - Bodies: api/bodies.md
