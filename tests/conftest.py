@@ -118,6 +118,7 @@ COST = {
     "identify": 110,
     "test_solvers.py": 55,
     "test_com_height.py": 38,
+    "test_com_height_more.py": 60,
     "07_batch_gradients.ipynb": 60,
     "test_batch_gradients.py": 40,
     "08_thick_bodies.ipynb": 33,
