@@ -23,6 +23,7 @@ import slidejax._body._geometry as geo
 
 from .._friction import AbstractFriction, CentredRule, LimitSurface, PointSupports
 from ._com_height import at_height as _at_height
+from ._edges import body_edges, edge_layout
 from ._geometry import check_positive, is_concrete
 from ._grid import grid
 from ._mass import MASS_RULE, moments, node_cloud
@@ -40,11 +41,12 @@ class Body(eqx.Module):
 
     **Fields:** `mu`, `g`, `mass`, `com` (2,), `inertia` (about the COM), `radius` (largest
     distance from the COM to a vertex), the node cloud `nodes` (N, 2) with `node_mass` (N,)
-    and `node_smoothing2` (N,), the boundary `edges` (E, 2, 2) with `edge_density` (E,),
-    the region `outlines`, the `friction` strategy and `com_height` (m above the table: load
-    transfer). The node cloud is the one the strategy asks for (`node_rule`); with a density
-    function the mass properties come from a rule of their own (`_mass.MASS_RULE`), unless
-    the strategy's `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
+    and `node_smoothing2` (N,), the edges `edges` (E, 2, 2) with `edge_density` (E,) (an edge
+    two regions share once, rho_i - rho_j: `edge_layout`, `_edges`), the region `outlines`,
+    the `friction` strategy and `com_height` (m above the table: load transfer). The node
+    cloud is the one the strategy asks for (`node_rule`); with a density function the mass
+    properties come from a rule of their own (`_mass.MASS_RULE`), unless the strategy's
+    `mass_from_cloud` says to take them from its cloud (`GaussQuadrature`).
     """
 
     mu: Float[Array, ""]
@@ -68,6 +70,7 @@ class Body(eqx.Module):
     friction: AbstractFriction = eqx.field(static=True)
     com_height: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     load_transfer: bool = eqx.field(default=False, static=True)  # False: the paper's planar model
+    edge_layout: Int[Array, "e 4"] = eqx.field(default_factory=lambda: jnp.zeros((0, 4), dtype=int))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -269,7 +272,8 @@ class Body(eqx.Module):
             g=jnp.asarray(g, dtype=float),
             friction=friction,
             density_fn=density_fn,
-            density_params=density_params,
+            params=density_params,
+            layout=jnp.asarray(edge_layout(outlines)),
         )
         if density_fn is not None and is_concrete(body.node_mass):
             if not np.all(np.isfinite(body.node_mass)) or not np.all(body.node_mass > 0):
@@ -297,7 +301,8 @@ class Body(eqx.Module):
             g=self.g if g is None else jnp.asarray(g, dtype=float),
             friction=self.friction,
             density_fn=self.density_fn,
-            density_params=self.density_params if density_params is None else density_params,
+            params=self.density_params if density_params is None else density_params,
+            layout=self.edge_layout,
         )
         return dataclasses.replace(rebuilt, com_height=self.com_height, load_transfer=self.load_transfer)
 
@@ -359,24 +364,18 @@ def _ngon(n, radius, what: str, count: str = "n") -> np.ndarray:
 
 @eqx.filter_jit  # one compile per shape: eager dispatch of these small ops costs seconds
 def _assemble(
-    *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, density_params
+    *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, params, layout
 ) -> Body:
     """Node cloud, edges and mass properties (App. A, eqs. 35-42) as traceable array code."""
     args = (triangles, triangle_region, region_density)
     rule = friction.node_rule(density_fn is not None)
-    nodes, node_area, node_mass = node_cloud(*args, rule, density_fn, density_params)
+    nodes, node_area, node_mass = node_cloud(*args, rule, density_fn, params)
     if density_fn is None or friction.mass_from_cloud:
         mass, com, inertia = moments(nodes, node_mass)  # exact for constant pieces
     else:
-        mass, com, inertia = moments(*node_cloud(*args, MASS_RULE, density_fn, density_params)[::2])
+        mass, com, inertia = moments(*node_cloud(*args, MASS_RULE, density_fn, params)[::2])
     body_outlines = tuple(o - com for o in outlines)
-    if friction.needs_edges():
-        edges = jnp.concatenate([jnp.stack([o, jnp.roll(o, -1, axis=0)], axis=1) for o in body_outlines])
-        edge_density = jnp.concatenate(
-            [jnp.full(len(o), region_density[k]) for k, o in enumerate(body_outlines)]
-        )
-    else:
-        edges, edge_density = jnp.zeros((0, 2, 2)), jnp.zeros((0,))
+    edges, edge_density = body_edges(body_outlines, region_density, layout, friction.needs_edges())
     radius = jnp.max(jnp.concatenate([jnp.sqrt(jnp.sum(o**2, axis=-1)) for o in body_outlines]))
     return Body(
         mu=jnp.asarray(mu, dtype=mass.dtype),
@@ -394,7 +393,8 @@ def _assemble(
         triangles=triangles,
         triangle_region=triangle_region,
         region_density=region_density,
-        density_params=density_params,
+        density_params=params,
         density_fn=density_fn,
         friction=friction,
+        edge_layout=layout,
     )

@@ -123,6 +123,7 @@ def pad_nodes(body, n: int, edge_bucket: int = 8):
         outlines=(),
         triangles=jnp.zeros((0, 3, 2)),
         triangle_region=jnp.zeros((0,), int),
+        edge_layout=jnp.zeros((0, 4), int),
         region_density=jnp.zeros((0,)),
     )
 
