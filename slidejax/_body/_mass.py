@@ -23,14 +23,14 @@ def node_cloud(
     triangles: Float[Array, "t 3 2"],
     triangle_region: Int[Array, " t"],
     region_density: Float[Array, " r"],
-    rule: tuple[int, int],
+    rule: tuple[int, ...],
     density_fn,
     density_params,
 ):
-    """Nodes (as-given frame), their areas and their masses for a collapsed-Gauss `rule`.
+    """Nodes (as-given frame), their areas and their masses for `rule` (`triangle_rule`).
 
     **Arguments:** the body's triangles with the region of each, the regions' densities
-    (a factor of the density function when there is one), `rule` = (order, subdivisions)
+    (a factor of the density function when there is one), `rule` = (order, subdivisions[, symmetric])
     and the density function with its parameters (None: constant per region).
 
     **Returns:** (nodes (N, 2), node_area (N,), node_mass (N,)).

@@ -12,6 +12,7 @@ differentiable) function of the vertex positions.
 from __future__ import annotations
 
 import functools
+import itertools
 
 import numpy as np
 
@@ -52,10 +53,45 @@ def subdivision(k: int) -> np.ndarray:
     return np.array(tris)
 
 
+# Dunavant's (1985) symmetric rule of degree 8: 16 nodes with positive weights, where the
+# collapsed rule of the same degree (order 5) has 25. Orbits of barycentric points: the
+# centroid, three (1 - 2a, a, a) and one (a, b, 1 - a - b) with all six permutations; the
+# digits, Newton-refined on the moment equations, integrate every monomial of degree <= 8 to
+# 1e-16 (tests/test_grid_speed.py checks it).
+_DEGREE8_CENTROID = 0.14431560767776386
+_DEGREE8_S21 = (
+    (0.45929258829270864, 0.09509163426729944),
+    (0.170569307751744, 0.10321737053472245),
+    (0.05054722831703189, 0.03245849762320036),
+)
+_DEGREE8_S111 = ((0.2631128296346876, 0.00839477740993379, 0.02723031417442824),)
+SYMMETRIC = {5: "degree 8"}  # collapsed orders with a cheaper symmetric rule of their degree
+
+
 @functools.cache
-def triangle_rule(order: int, subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Collapsed Gauss rule of `order` on each of the subdivisions**2 sub-triangles."""
-    bary, frac = collapsed_gauss(order)
+def symmetric_rule(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The symmetric rule of the collapsed rule's degree 2 order - 2 (`SYMMETRIC`), as `collapsed_gauss`."""
+    if order not in SYMMETRIC:
+        raise ValueError(
+            f"no symmetric triangle rule for order {order}; orders with one: {sorted(SYMMETRIC)}"
+        )
+    bary, frac = [np.full(3, 1.0 / 3.0)], [_DEGREE8_CENTROID]
+    for a, w in _DEGREE8_S21:
+        bary += [np.roll([1.0 - 2.0 * a, a, a], k) for k in range(3)]
+        frac += [w] * 3
+    for a, b, w in _DEGREE8_S111:
+        bary += [np.array(p) for p in sorted(set(itertools.permutations((a, b, 1.0 - a - b))))]
+        frac += [w] * 6
+    return np.array(bary), np.array(frac)
+
+
+@functools.cache
+def triangle_rule(
+    order: int, subdivisions: int = 1, symmetric: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Collapsed Gauss rule of `order` on each of the subdivisions**2 sub-triangles, or with
+    `symmetric` the symmetric rule of the same degree where there is one (`SYMMETRIC`)."""
+    bary, frac = symmetric_rule(order) if symmetric and order in SYMMETRIC else collapsed_gauss(order)
     sub = subdivision(subdivisions)  # (S, 3 corners, 3 bary)
     nodes = np.einsum("mc,scd->smd", bary, sub).reshape(-1, 3)
     fracs = np.broadcast_to(frac / len(sub), (len(sub), len(frac))).reshape(-1)

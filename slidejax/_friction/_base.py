@@ -35,8 +35,10 @@ class AbstractFriction(eqx.Module):
         the smallest rule."""
         return 2, 1
 
-    def node_rule(self, smooth: bool) -> tuple[int, int]:
-        """The `rule` the body builds, knowing whether it has a density function (`smooth`)."""
+    def node_rule(self, smooth: bool) -> tuple[int, ...]:
+        """The `rule` the body builds, knowing whether it has a density function (`smooth`);
+        a third entry True asks for the symmetric rule of the same degree where there is one
+        (`_quadrature.triangle_rule`)."""
         return self.rule
 
     @property

@@ -75,17 +75,20 @@ class CentredRule(AbstractFriction):
       |c| and cancel (constant pieces lose ~(|c| / radius)^2 ulps), and along rays that long
       a density function needs ever more radial points; the cloud's error instead falls
       with |c|. Where they cross (benchmarks/friction_accuracy.py) both are ~1e-12.
-    - `far_order`, `far_subdivisions`: the body-fixed collapsed-Gauss cloud used beyond
-      the switch for constant pieces. Order 5 is within 2e-12 of the closed form from 8
-      radii on for the paper's triangle and pentagon (order 4: 7e-10; 6: 1e-13, with 44 %
-      more nodes), and the cloud is evaluated at every step, near or far.
+    - `far_order`, `far_subdivisions`: the body-fixed cloud used beyond the switch for
+      constant pieces, evaluated at every step, near or far: the collapsed-Gauss rule of
+      that order, or for order 5 the symmetric rule of the same degree 8 (16 nodes per
+      triangle instead of 25, `_quadrature.SYMMETRIC`). It is within 8e-13 of a converged
+      cloud from 10 radii on for the paper's triangle and pentagon (the collapsed order 5
+      is there from 8; order 4: 7e-10 at 8), and far below on bodies of many small
+      triangles (a 3 x 3 grid: 6e-16).
     - `smooth_far_order`, `smooth_far_subdivisions`: the cloud for a density function,
       beyond `smooth_switch`.
     """
 
     along: int = 20
     radial: int = 10
-    switch: float = 8.0
+    switch: float = 10.0
     smooth_switch: float = 2.0
     far_order: int = 5
     far_subdivisions: int = 1
@@ -109,10 +112,10 @@ class CentredRule(AbstractFriction):
     def rule(self) -> tuple[int, int]:
         return int(self.far_order), int(self.far_subdivisions)
 
-    def node_rule(self, smooth: bool) -> tuple[int, int]:
+    def node_rule(self, smooth: bool) -> tuple[int, ...]:
         if smooth:
             return int(self.smooth_far_order), int(self.smooth_far_subdivisions)
-        return int(self.far_order), int(self.far_subdivisions)
+        return int(self.far_order), int(self.far_subdivisions), True  # symmetric where tabulated
 
     def needs_edges(self) -> bool:
         return True
