@@ -13,7 +13,7 @@ In one run, on a 3 x 3 density grid (`Body.grid`, mu plus nine cell densities):
   the goals and the starts, against central differences of plans re-solved at tight
   tolerances, on the paper's triangle, a non-convex L and a smooth rho(x, y) body.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/batch_gradients.py [--rows 1000] [--baseline-goals 64]
+    PYTHONPATH=. .venv/bin/python benchmarks/batch_gradients.py [--rows 10000] [--baseline-goals 64]
 
 Writes benchmarks/results/batch_gradients.{md,json}, naming the commit and the load.
 """
@@ -87,19 +87,19 @@ def throughput(rows: int) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(grad_warm(mu, rho))  # compiles everything the timed calls use
     warmup = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     plan = sj.plan_batch(body, goals)
-    t_plan = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_plan, c_plan = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     g = jax.block_until_ready(grad(mu, rho))
-    t_grad = time.perf_counter() - t0
+    t_grad, c_grad = time.perf_counter() - t0, time.process_time() - c0
     ok = np.asarray(plan.converged)
     v_local = np.asarray(plan.velocity)[ok]  # starts at the origin: the start frame is the world
     names = ("mu", "region_density")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     jac = _backward.slide_jacobians(body, False, names, v_local, threads=default_threads())
     _backward.implicit_derivatives(jac)
-    t_back = time.perf_counter() - t0
+    t_back, c_back = time.perf_counter() - t0, time.process_time() - c0
     return dict(
         rows=rows,
         converged=float(np.mean(ok)),
@@ -107,6 +107,10 @@ def throughput(rows: int) -> dict:
         plans_per_s=rows / t_plan,
         gradient_rows_per_s=rows / t_grad,
         backward_rows_per_s=int(ok.sum()) / t_back,
+        # per CPU-second of the process (all its threads): comparable on a loaded machine
+        plans_per_cpu_s=rows / c_plan,
+        gradient_rows_per_cpu_s=rows / c_grad,
+        backward_rows_per_cpu_s=int(ok.sum()) / c_back,
         gradient_finite=bool(np.all(np.isfinite(g[0])) and np.all(np.isfinite(g[1]))),
     )
 
@@ -158,13 +162,16 @@ def cold_start() -> dict:
     return dict(process_s=total, first_gradient_s=info["first_gradient_s"], executables_s=compile_s)
 
 
+COM_HEIGHT = 0.02  # m: com_height's derivative is taken on the body raised this high (load transfer)
+
+
 def accuracy_bodies():
     return {
-        "triangle": (sj.Body.polygon(TRIANGLE, 200.0, 0.5, 9.8), ("mu", "region_density")),
-        "L": (sj.Body.polygon(L_SHAPE, 200.0, 0.5, 9.8), ("mu", "region_density")),
+        "triangle": (sj.Body.polygon(TRIANGLE, 200.0, 0.5, 9.8), ("mu", "region_density", "com_height")),
+        "L": (sj.Body.polygon(L_SHAPE, 200.0, 0.5, 9.8), ("mu", "region_density", "com_height")),
         "smooth": (
             sj.Body.polygon(PENTAGON, smooth_density, 0.5, 9.8, density_params=jnp.array([200.0, 3.0, 2.0])),
-            ("mu", "density_params"),
+            ("mu", "density_params", "com_height"),
         ),
     }
 
@@ -186,17 +193,18 @@ def accuracy(n: int) -> list[dict]:
 
         dv_g, dt_g = jax.jacrev(lambda g: planned(body, g, starts))(goals)
         dv_s, dt_s = jax.jacrev(lambda s: planned(body, goals, s))(starts)
-        sens = sj.velocity_sensitivities(body, goals, starts, params=params)
         kinds = []
         for name in params:
-            flat = np.ravel(np.asarray(getattr(body, name)))
+            base = body.replace(com_height=COM_HEIGHT) if name == "com_height" else body
+            sens = sj.velocity_sensitivities(base, goals, starts, params=(name,))
+            flat = np.ravel(np.asarray(getattr(base, name)))
             for k in range(flat.size):
                 h = 1e-6 * max(1.0, abs(flat[k]))
                 moved = [flat.copy(), flat.copy()]
                 moved[0][k] += h
                 moved[1][k] -= h
                 outs = [
-                    tight(body.replace(**{name: m.reshape(np.shape(getattr(body, name)))}), goals, starts)
+                    tight(base.replace(**{name: m.reshape(np.shape(getattr(base, name)))}), goals, starts)
                     for m in moved
                 ]
                 ad_v = sens.velocity[name].reshape(n, 3, -1)[:, :, k]
@@ -230,7 +238,7 @@ def accuracy(n: int) -> list[dict]:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--rows", type=int, default=1000)
+    ap.add_argument("--rows", type=int, default=10_000)
     ap.add_argument("--baseline-goals", type=int, default=64)
     ap.add_argument("--accuracy-goals", type=int, default=4)
     ap.add_argument("--skip", nargs="*", default=[], choices=["baseline", "cold", "accuracy"])
@@ -266,20 +274,22 @@ def report(r: dict) -> str:
         "Body: a 0.2 x 0.1 m rectangle as a 3 x 3 density grid (`Body.grid`, CentredRule); "
         "the gradient in mu and the nine densities of a mean planned launch speed.",
         "",
-        "| measure | rows | rows/s | x baseline |",
-        "|---|---:|---:|---:|",
+        "| measure | rows | rows/s | x baseline | rows per CPU-s |",
+        "|---|---:|---:|---:|---:|",
     ]
     base = b["rows_per_s"] if b else float("nan")
-    for name, key in (
-        ("plan_batch (warm)", "plans_per_s"),
-        ("jax.grad, plans included", "gradient_rows_per_s"),
-        ("backward pass alone", "backward_rows_per_s"),
+    for name, key, cpu in (
+        ("plan_batch (warm)", "plans_per_s", "plans_per_cpu_s"),
+        ("jax.grad, plans included", "gradient_rows_per_s", "gradient_rows_per_cpu_s"),
+        ("backward pass alone", "backward_rows_per_s", "backward_rows_per_cpu_s"),
     ):
         if t:
-            lines.append(f"| {name} | {t['rows']} | {t[key]:.1f} | {t[key] / base:.1f} |")
+            lines.append(
+                f"| {name} | {t['rows']} | {t[key]:.1f} | {t[key] / base:.1f} | {t.get(cpu, np.nan):.1f} |"
+            )
     if b and t:
         lines.append(
-            f"| baseline vmap(jacrev(plan newton)), mu only | {b['goals']} | {b['rows_per_s']:.1f} | 1.0 |"
+            f"| baseline vmap(jacrev(plan newton)), mu only | {b['goals']} | {b['rows_per_s']:.1f} | 1.0 | |"
         )
         lines += [
             "",
@@ -299,7 +309,9 @@ def report(r: dict) -> str:
         lines += [
             "",
             "Accuracy: max |AD - FD| / max |FD| over the rows, FD central over plans re-solved at "
-            "tolerance 1e-11 with rtol 1e-12 slides.",
+            "tolerance 1e-11 with rtol 1e-12 slides. Bodies: the paper's triangle, a non-convex L "
+            "and a pentagon of smooth rho(x, y) = c0 (1 + c1 x + c2 y^2 + 0.5 sin 20 x); goals and "
+            f"starts at random; com_height on the body raised to {COM_HEIGHT} m (load transfer).",
             "",
             "| body | parameter | velocity | stop time |",
             "|---|---|---:|---:|",
