@@ -101,7 +101,10 @@ def test_velocity_sensitivities_match_reverse_mode(batch):
     s = sj.velocity_sensitivities(body, goals, starts, params=("mu", "region_density"))
     # the same slides from velocities equal to rounding: the steps' choices agree to ~rtol
     np.testing.assert_allclose(s.velocity["mu"], dv[0], rtol=1e-7, atol=1e-12)
-    np.testing.assert_allclose(s.velocity["region_density"], dv[1], rtol=1e-7, atol=1e-15)
+    # uniform density cancels out of the slide: both are rounding around zero
+    # (test_uniform_density_scaling_changes_nothing), compared to a floor set by mu's scale
+    floor = 1e-12 * np.nanmax(np.abs(np.asarray(dv[0]))) / float(rho[0])
+    np.testing.assert_allclose(s.velocity["region_density"], dv[1], rtol=1e-7, atol=floor)
     np.testing.assert_allclose(s.stop_time["mu"], dt[0], rtol=1e-7, atol=1e-12)
     with pytest.raises(ValueError, match="body parameters"):
         sj.velocity_sensitivities(body, goals, params=("friction",))
