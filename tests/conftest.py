@@ -12,21 +12,37 @@ os.environ.setdefault("EQX_ON_ERROR", "nan")
 # faster than the MLIR fusion emitters, for code about as fast (forward-mode Jacobians ~25 %
 # slower); the arithmetic is the same (no fast-math either way). Two workers share two
 # cores, so Eigen's intra-op threads only contend (single-threaded Eigen: ~13 % less CPU).
-# Worker processes, CLI subprocesses and the notebooks' kernels inherit the flags.
-# (Optimisation level 0, tried before, halved run speed and made the notebooks slower.)
-for _flag in ("--xla_cpu_use_fusion_emitters=false", "--xla_cpu_multi_thread_eigen=false"):
+# The tests run their programs for a fraction of their compile time, so they compile at
+# XLA's optimisation level 0: 12-16 % less CPU over the tests (measured over the whole
+# suite). It changes code generation only (no fast-math): rounding, as between any two
+# builds. Most notebooks find programs the tests compiled in JAX's cache (below), whose keys
+# read `XLA_FLAGS`, so their kernels compile at level 0 too; the notebooks whose fits and
+# gradient loops run longer than they compile get the default level (`_with_notebook_flags`:
+# 25-35 % less CPU for those three). Workers and CLI subprocesses inherit the flags.
+_TEST_ONLY_FLAGS = ("--xla_backend_optimization_level=0",)
+_RUN_BOUND_NOTEBOOKS = {
+    "04_system_identification.ipynb",
+    "06_limit_surfaces_and_identification.ipynb",
+    "07_batch_gradients.ipynb",
+}
+for _flag in (
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_cpu_multi_thread_eigen=false",
+    *_TEST_ONLY_FLAGS,
+):
     if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 # Many tests build the same compiled programs through different closures, the two xdist
-# workers build the same ones twice, and the notebooks' kernels build what the tests built:
-# JAX's persistent cache lets them share the work. It is one folder for all of them: the
-# environment carries it to child processes (notebook kernels, `plan_batch` workers; the CLI
-# subprocess tests take it out: they test the library's own executable cache), and with
-# XLA's GPU-only side caches off a program's key does not depend on the folder's path.
+# workers build the same ones twice, and the notebooks' kernels build what other kernels
+# built: JAX's persistent cache lets them share the work, small programs included. It is one
+# folder for all of them: the environment carries it to child processes (notebook kernels,
+# `plan_batch` workers; the CLI subprocess tests take it out: they test the library's own
+# executable cache), and with XLA's GPU-only side caches off a program's key does not depend
+# on the folder's path.
 _CACHE = os.environ.get("SLIDEJAX_TEST_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
 os.makedirs(_CACHE, mode=0o700, exist_ok=True)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
-os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 os.environ["JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES"] = "none"
 # The library keeps compiled executables in the user's cache by default: keep the tests' own,
 # one folder for the session (the xdist workers inherit it from the controller). Its `jax`
@@ -40,7 +56,7 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 import numpy as np  # noqa: E402
@@ -148,9 +164,26 @@ def pytest_collection_modifyitems(config, items):
     order = {item.nodeid: i for i, item in enumerate(items)}
     for item in items:
         item.add_marker(pytest.mark.xdist_group(place(item)[0]))
+        if item.path.name in _RUN_BOUND_NOTEBOOKS:
+            item.runtest = _with_notebook_flags(item.runtest)
 
     def key(item):
         group, rank = place(item)
         return -COST.get(group, 0), group, rank, order[item.nodeid]
 
     items.sort(key=key)
+
+
+def _with_notebook_flags(runtest):
+    """The notebook's kernel starts with XLA's default optimisation level (see the flags
+    above). A notebook lies outside this folder, out of reach of this file's run-time hooks."""
+
+    def run():
+        saved = os.environ["XLA_FLAGS"]
+        os.environ["XLA_FLAGS"] = " ".join(f for f in saved.split() if f not in _TEST_ONLY_FLAGS)
+        try:
+            runtest()
+        finally:
+            os.environ["XLA_FLAGS"] = saved
+
+    return run
