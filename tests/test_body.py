@@ -180,6 +180,25 @@ def test_replace_rescales_density_and_keeps_geometry(uneven_rectangle):
     assert_props(uniform, RHO * 0.02, [0.1, 0.05], RHO * 0.02 * (0.2**2 + 0.1**2) / 12)
 
 
+def test_constructed_body_equals_its_traced_rebuild(uneven_rectangle):
+    """A constructor builds through a compiled executable kept on disk (`_assemble`), and
+    `replace()` through the traced code: the same arrays to rounding, the same structure."""
+    import jax
+
+    from slidejax._body._assemble import FIELDS
+
+    rebuilt = uneven_rectangle.replace()
+    assert jax.tree.structure(rebuilt) == jax.tree.structure(uneven_rectangle)
+    for name in FIELDS:
+        a, b = np.asarray(getattr(uneven_rectangle, name)), np.asarray(getattr(rebuilt, name))
+        assert a.dtype == b.dtype, name
+        np.testing.assert_allclose(
+            a, b, rtol=1e-14, atol=1e-14 * float(np.max(np.abs(b), initial=1.0)), err_msg=name
+        )
+    for a, b in zip(uneven_rectangle.outlines, rebuilt.outlines):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-15)
+
+
 # ---------------------------------------------------------------------- invalid input
 SQUARE = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
 

@@ -22,11 +22,11 @@ from jaxtyping import Array, Float, Int
 import slidejax._body._geometry as geo
 
 from .._friction import AbstractFriction, CentredRule, LimitSurface, PointSupports
+from ._assemble import assemble, assemble_compiled
 from ._com_height import at_height as _at_height
-from ._edges import body_edges, edge_layout
+from ._edges import edge_layout
 from ._geometry import check_positive, is_concrete
 from ._grid import grid
-from ._mass import MASS_RULE, moments, node_cloud
 from ._points import point_fields
 
 
@@ -263,18 +263,33 @@ class Body(eqx.Module):
                         f"regions {i} and {j} overlap (shared area {shared:.3g} m^2); "
                         "regions must only touch along their edges"
                     )
-        body = _assemble(
-            triangles=jnp.asarray(np.concatenate(tris)),
-            triangle_region=jnp.asarray(np.array(tri_region)),
-            region_density=jnp.asarray(rhos, dtype=jnp.result_type(float)),
-            outlines=tuple(jnp.asarray(o) for o in outlines),
-            mu=jnp.asarray(mu, dtype=float),
-            g=jnp.asarray(g, dtype=float),
-            friction=friction,
-            density_fn=density_fn,
-            params=density_params,
-            layout=jnp.asarray(edge_layout(outlines)),
-        )
+        layout = edge_layout(outlines)
+        if density_fn is None and all(map(is_concrete, (mu, g, *rhos))):
+            # through an executable kept on disk: a new process loads it and traces nothing
+            fields = assemble_compiled(
+                triangles=np.concatenate(tris),
+                triangle_region=np.array(tri_region),
+                region_density=np.asarray(rhos, dtype=float),
+                outlines=outlines,
+                mu=mu,
+                g=g,
+                friction=friction,
+                layout=layout,
+            )
+            body = Body(**fields, density_params=None, density_fn=None, friction=friction)
+        else:
+            body = _assemble(
+                triangles=jnp.asarray(np.concatenate(tris)),
+                triangle_region=jnp.asarray(np.array(tri_region)),
+                region_density=jnp.asarray(rhos, dtype=jnp.result_type(float)),
+                outlines=tuple(jnp.asarray(o) for o in outlines),
+                mu=jnp.asarray(mu, dtype=float),
+                g=jnp.asarray(g, dtype=float),
+                friction=friction,
+                density_fn=density_fn,
+                params=density_params,
+                layout=jnp.asarray(layout),
+            )
         if density_fn is not None and is_concrete(body.node_mass):
             if not np.all(np.isfinite(body.node_mass)) or not np.all(body.node_mass > 0):
                 raise ValueError(
@@ -363,38 +378,7 @@ def _ngon(n, radius, what: str, count: str = "n") -> np.ndarray:
 
 
 @eqx.filter_jit  # one compile per shape: eager dispatch of these small ops costs seconds
-def _assemble(
-    *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, params, layout
-) -> Body:
-    """Node cloud, edges and mass properties (App. A, eqs. 35-42) as traceable array code."""
-    args = (triangles, triangle_region, region_density)
-    rule = friction.node_rule(density_fn is not None)
-    nodes, node_area, node_mass = node_cloud(*args, rule, density_fn, params)
-    if density_fn is None or friction.mass_from_cloud:
-        mass, com, inertia = moments(nodes, node_mass)  # exact for constant pieces
-    else:
-        mass, com, inertia = moments(*node_cloud(*args, MASS_RULE, density_fn, params)[::2])
-    body_outlines = tuple(o - com for o in outlines)
-    edges, edge_density = body_edges(body_outlines, region_density, layout, friction.needs_edges())
-    radius = jnp.max(jnp.concatenate([jnp.sqrt(jnp.sum(o**2, axis=-1)) for o in body_outlines]))
-    return Body(
-        mu=jnp.asarray(mu, dtype=mass.dtype),
-        g=jnp.asarray(g, dtype=mass.dtype),
-        mass=mass,
-        com=com,
-        inertia=inertia,
-        radius=radius,
-        nodes=nodes - com,
-        node_mass=node_mass,
-        node_smoothing2=friction.node_smoothing**2 * node_area,
-        edges=edges,
-        edge_density=edge_density,
-        outlines=body_outlines,
-        triangles=triangles,
-        triangle_region=triangle_region,
-        region_density=region_density,
-        density_params=params,
-        density_fn=density_fn,
-        friction=friction,
-        edge_layout=layout,
-    )
+def _assemble(*, friction, density_fn, params, **arrays) -> Body:
+    """The body of `_assemble.assemble`'s arrays, as traceable code."""
+    fields = assemble(friction=friction, density_fn=density_fn, params=params, **arrays)
+    return Body(**fields, density_params=params, density_fn=density_fn, friction=friction)
