@@ -115,10 +115,12 @@ def test_plan_properties(plan_rows, vertices, densities, mu, scale, goal, start,
     # the residual bounds the landing error: the check's miss and its integration error
     assert np.all(p.residual <= 1e-6)
     assert np.all(p.residual >= np.max(np.abs(p.final_pose - np.asarray(goals)), axis=1) - 1e-15)
-    # Rigid motion: the plan from a start pose is the plan from the origin, rotated by theta_0.
+    # Rigid motion: the plan from a start pose is the plan from the origin, rotated by theta_0,
+    # to 1e-7 of the speed (a component near 0, as for a goal straight ahead, is held to that too).
     for i, j, s in ((0, 1, start), (4, 5, other[1])):
+        speed = float(np.linalg.norm(p.velocity[j, :2]))
         np.testing.assert_allclose(
-            p.velocity[i, :2], np.asarray(rotation(s[2])) @ p.velocity[j, :2], rtol=1e-7
+            p.velocity[i, :2], np.asarray(rotation(s[2])) @ p.velocity[j, :2], rtol=1e-7, atol=1e-7 * speed
         )
         np.testing.assert_allclose(p.velocity[i, 2], p.velocity[j, 2], rtol=1e-7, atol=1e-12)
     # Mirror: body and goal mirrored in y -> plan (vx, -vy, -w).
