@@ -38,7 +38,7 @@ FIELDS = (
 
 def assemble(
     *, triangles, triangle_region, region_density, outlines, mu, g, friction, density_fn, params, layout
-):
+) -> dict[str, Any]:
     """The body's arrays (`FIELDS` and `outlines`, in the body frame) from its triangles,
     their regions' densities (or `density_fn(x, y[, params])`), outlines and edge layout."""
     args = (triangles, triangle_region, region_density)
@@ -90,7 +90,6 @@ def assemble_compiled(
         np.asarray(layout, ints),
     )
     names = tuple(f"outline{k}" for k in range(len(outlines)))
-
     inputs = ("triangles", "triangle_region", "region_density", "outlines", "mu", "g", "layout")
 
     def make():
