@@ -18,7 +18,6 @@ Writes benchmarks/results/dask_client_memory.{md,json}.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -103,7 +102,7 @@ def run(client, body, path: Path, out: Path, shard: int, in_memory: bool) -> dic
 
 def main():
     import distributed
-    from provenance import commit, uptime
+    from provenance import commit, uptime, write_results
 
     import slidejax as sj
     import slidejax._dask._api as _api
@@ -132,10 +131,7 @@ def main():
     client.close()
     cluster.close()
     info = dict(commit=at, uptime_before=up_before, uptime_after=uptime(), cores=os.cpu_count(), rows=rows)
-    OUT.mkdir(exist_ok=True)
-    (OUT / "dask_client_memory.json").write_text(json.dumps(info, indent=1))
-    (OUT / "dask_client_memory.md").write_text(report(info))
-    print((OUT / "dask_client_memory.md").read_text())
+    write_results(OUT, "dask_client_memory", info, report)
 
 
 def report(info) -> str:

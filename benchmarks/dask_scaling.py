@@ -18,7 +18,6 @@ trivial tasks that carry a shard's goals. Writes benchmarks/results/dask_scaling
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import sys
@@ -72,7 +71,7 @@ def timed(fn):
 def main():
     import distributed
     from cases import make_goals
-    from provenance import commit, uptime
+    from provenance import commit, uptime, write_results
 
     import slidejax as sj
     import slidejax._dask._cluster as _cluster
@@ -146,10 +145,7 @@ def main():
         task_overhead_s=overhead,
         rows=rows,
     )
-    OUT.mkdir(exist_ok=True)
-    (OUT / "dask_scaling.json").write_text(json.dumps(info, indent=1))
-    (OUT / "dask_scaling.md").write_text(report(info))
-    print((OUT / "dask_scaling.md").read_text())
+    write_results(OUT, "dask_scaling", info, report)
 
 
 def report(info) -> str:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -23,3 +25,12 @@ def uptime() -> str:
         return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     except OSError:
         return ""
+
+
+def write_results(folder: Path, stem: str, info: dict, report: Callable[[dict], str]) -> None:
+    """`info` as `stem.json` and its `report(info)` as `stem.md` in `folder`; prints the report."""
+    folder.mkdir(exist_ok=True)
+    (folder / f"{stem}.json").write_text(json.dumps(info, indent=1))
+    text = report(info)
+    (folder / f"{stem}.md").write_text(text)
+    print(text)
